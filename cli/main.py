@@ -1,0 +1,25 @@
+"""``websynth``: the single entry point. Each submodule registers the commands of its own area."""
+
+from __future__ import annotations
+
+import typer
+
+from cli import client, collect, demo, ops, serve
+
+app = typer.Typer(
+    name="websynth",
+    help="WebSynthesis: world-model-guided MCTS that synthesizes web-agent training trajectories.",
+    no_args_is_help=True,
+    pretty_exceptions_show_locals=False,
+)
+serve_app = typer.Typer(help="Start a service (model services, search API, local OpenAI-compatible server).")
+app.add_typer(serve_app, name="serve")
+
+serve.register(serve_app)
+ops.register(app, serve_app)
+client.register(app)
+collect.register(app)
+demo.register(app)
+
+if __name__ == "__main__":
+    app()

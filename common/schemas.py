@@ -1,0 +1,149 @@
+"""Pydantic models for everything that crosses a process boundary.
+
+The three model services, their HTTP clients, the search worker and the REST API all speak these.
+Actions travel as their canonical WebArena string (``click [1234]``) and pages as WebArena
+accessibility-tree text; both are validated by ``common.actions`` / ``common.observation`` at the
+edges, so a payload here is always the exact text a model reads or writes.
+"""
+
+from __future__ import annotations
+
+from typing import Generic, TypeVar
+
+from pydantic import BaseModel, Field
+
+T = TypeVar("T")
+
+
+class Usage(BaseModel):
+    """Token and latency accounting for one role call (summed over its retries)."""
+
+    prompt_tokens: int = 0
+    completion_tokens: int = 0
+    latency_s: float = 0.0
+    calls: int = 0
+
+    @property
+    def total_tokens(self) -> int:
+        return self.prompt_tokens + self.completion_tokens
+
+    def __add__(self, other: Usage) -> Usage:
+        return Usage(
+            prompt_tokens=self.prompt_tokens + other.prompt_tokens,
+            completion_tokens=self.completion_tokens + other.completion_tokens,
+            latency_s=self.latency_s + other.latency_s,
+            calls=self.calls + other.calls,
+        )
+
+
+class HistoryStep(BaseModel):
+    """One earlier step of a trajectory: the page the agent saw, why it acted, what it did."""
+
+    observation: str = Field(description="accessibility-tree text of the page before the action")
+    url: str = ""
+    reasoning: str = ""
+    action: str = Field(description="canonical WebArena action string")
+
+
+# --- policy -------------------------------------------------------------------------------------
+
+
+class PolicyRequest(BaseModel):
+    objective: str = Field(min_length=1)
+    observation: str = Field(min_length=1)
+    url: str = ""
+    history: list[HistoryStep] = Field(default_factory=list)
+    k: int | None = Field(default=None, ge=1, le=32, description="distinct candidates wanted")
+    seed: int | None = None
+    temperature: float | None = Field(default=None, ge=0.0, le=2.0)
+
+
+class Candidate(BaseModel):
+    action: str = Field(description="canonical WebArena action string")
+    reasoning: str = ""
+    raw: str = Field(default="", description="the model reply it came from")
+
+
+class Shortfall(BaseModel):
+    """Why the policy returned fewer than k candidates."""
+
+    wanted: int
+    got: int
+    replies: int = 0
+    malformed: int = 0
+    missing_element: int = 0
+    duplicates: int = 0
+    reason: str = ""
+
+
+class PolicyResponse(BaseModel):
+    candidates: list[Candidate]
+    shortfall: Shortfall | None = None
+    usage: Usage = Field(default_factory=Usage)
+    prompt_version: str = ""
+
+
+# --- world model --------------------------------------------------------------------------------
+
+
+class WorldModelRequest(BaseModel):
+    observation: str = Field(min_length=1)
+    url: str = ""
+    action: str = Field(min_length=1)
+    objective: str = ""
+    url_history: list[str] = Field(default_factory=list, description="earlier URLs, oldest first (go_back)")
+    seed: int | None = None
+
+
+class WorldModelResponse(BaseModel):
+    observation: str
+    url: str
+    url_source: str = Field(default="", description="goto | history | model | derived")
+    usage: Usage = Field(default_factory=Usage)
+    prompt_version: str = ""
+
+
+# --- reward -------------------------------------------------------------------------------------
+
+
+class RewardRequest(BaseModel):
+    objective: str = Field(min_length=1)
+    trajectory: list[HistoryStep] = Field(default_factory=list, description="steps up to and including this one")
+    observation: str = Field(min_length=1, description="the page the last action led to")
+    url: str = ""
+    seed: int | None = None
+
+
+class RewardResponse(BaseModel):
+    score: int = Field(ge=1, le=5)
+    reason: str
+    value: float = Field(ge=0.0, le=1.0, description="(score - 1) / 4, what the search uses")
+    usage: Usage = Field(default_factory=Usage)
+    prompt_version: str = ""
+
+
+# --- batches ------------------------------------------------------------------------------------
+
+
+class BatchRequest(BaseModel, Generic[T]):
+    items: list[T] = Field(min_length=1)
+
+
+class BatchItemResult(BaseModel, Generic[T]):
+    """One item of a batch: a result, or the error that item met (the others still succeed)."""
+
+    ok: bool
+    result: T | None = None
+    error: str | None = None
+
+
+class BatchResponse(BaseModel, Generic[T]):
+    results: list[BatchItemResult[T]]
+    usage: Usage = Field(default_factory=Usage)
+
+
+class ErrorBody(BaseModel):
+    """The body of every 4xx/5xx answer the services give."""
+
+    detail: str
+    kind: str = "error"

@@ -1,0 +1,115 @@
+"""One settings object for every process, read from ``WEBSYNTH_*`` environment variables.
+
+Nested sections use ``__``: ``WEBSYNTH_POLICY__BACKEND=openai``,
+``WEBSYNTH_POLICY__BASE_URL=http://vllm:8000/v1``, ``WEBSYNTH_DATABASE_URL=postgresql+psycopg://...``.
+A ``.env`` file in the working directory is read too. Defaults run everything on one machine.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from typing import Literal
+
+from pydantic import BaseModel, Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+BackendName = Literal["openai", "vllm", "transformers", "scripted"]
+
+
+class BackendSettings(BaseModel):
+    """Which LLM backend a role uses and how to reach its model."""
+
+    backend: BackendName = "scripted"
+    model: str = "scripted"
+    # openai: the server's base URL (ending in /v1) and key.
+    base_url: str = "http://127.0.0.1:8000/v1"
+    api_key: str = "EMPTY"
+    timeout_s: float = 120.0
+    max_retries: int = 3
+    # transformers / vllm: a local checkpoint directory, optional GGUF file name and LoRA adapter path.
+    model_path: str | None = None
+    gguf_file: str | None = None
+    adapter_path: str | None = None
+    device: str = "auto"
+    # scripted: dotted path of a reply function or a JSON file of replies (see common.llm.scripted).
+    script: str | None = None
+    # sampling defaults for this role
+    temperature: float = 1.0
+    max_tokens: int = 1024
+    max_model_len: int | None = None
+
+
+class ServiceSettings(BaseModel):
+    """One HTTP model service (policy, world_model or reward)."""
+
+    host: str = "127.0.0.1"
+    port: int
+    url: str | None = None  # how clients reach it; defaults to http://host:port
+    llm: BackendSettings = Field(default_factory=BackendSettings)
+    auth_token: str | None = None  # bearer token required by the service when set
+    max_request_bytes: int = 4_000_000
+    max_batch: int = 64
+    retries: int = 2  # extra attempts on malformed model output
+
+    def client_url(self) -> str:
+        return self.url or f"http://{self.host}:{self.port}"
+
+
+class PolicySettings(ServiceSettings):
+    port: int = 8101
+    k: int = 3  # distinct candidate actions per expansion (paper: at least 3)
+    samples_per_round: int = 5
+    max_rounds: int = 3
+
+
+class WorldModelSettings(ServiceSettings):
+    port: int = 8102
+
+
+class RewardSettings(ServiceSettings):
+    port: int = 8103
+
+
+class SearchSettings(BaseModel):
+    """The search API, the worker and WebMCTS defaults (a job may override the budgets)."""
+
+    host: str = "127.0.0.1"
+    port: int = 8100
+    auth_token: str | None = None
+    exploration: float = 1.0  # epsilon in UCB
+    iterations: int = 30
+    max_depth: int = 8
+    wall_time_s: float = 1800.0
+    max_tokens: int = 2_000_000
+    value_threshold: float = 0.9  # a node this valuable is a goal leaf
+    trajectory_threshold: float = 0.7  # DFS threshold for valuable trajectories
+    seed: int = 0
+    node_batch_size: int = 16
+    cache_scope: Literal["job", "shared"] = "job"
+    cache_ttl_s: int = 7 * 24 * 3600
+    # longer than the longest job: a message whose worker died is redelivered after this
+    visibility_timeout_s: int = 12 * 3600
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(
+        env_prefix="WEBSYNTH_", env_nested_delimiter="__", env_file=".env", extra="ignore"
+    )
+
+    database_url: str = "sqlite:///websynth.db"
+    redis_url: str = "redis://127.0.0.1:6379/0"
+    # RabbitMQ redelivers a dead worker's job as soon as its connection drops (see docs/architecture.md).
+    broker_url: str = "amqp://guest:guest@127.0.0.1:5672//"
+    output_dir: str = "websynth-out"
+    log_level: str = "INFO"
+
+    policy: PolicySettings = Field(default_factory=PolicySettings)
+    world_model: WorldModelSettings = Field(default_factory=WorldModelSettings)
+    reward: RewardSettings = Field(default_factory=RewardSettings)
+    search: SearchSettings = Field(default_factory=SearchSettings)
+
+
+@lru_cache(maxsize=1)
+def get_settings() -> Settings:
+    """The process-wide settings; tests build ``Settings(...)`` directly instead."""
+    return Settings()
