@@ -147,3 +147,26 @@ class ErrorBody(BaseModel):
 
     detail: str
     kind: str = "error"
+
+
+# --- rollback reflection (served by the reward service: the same judge model that scores steps) ----
+
+
+class ReflectionRequest(BaseModel):
+    """A failed sibling S under parent P: ask the LLM why S was wrong and that going back to P fixes it."""
+
+    objective: str = Field(min_length=1)
+    trajectory: list[HistoryStep] = Field(default_factory=list, description="steps from the root to P")
+    parent_observation: str = Field(min_length=1)
+    parent_url: str = ""
+    failed_action: str = Field(min_length=1)
+    failed_reasoning: str = ""
+    failed_observation: str = Field(min_length=1, description="the page the failed action led to")
+    failed_url: str = ""
+    seed: int | None = None
+
+
+class ReflectionResponse(BaseModel):
+    reflection: str = Field(min_length=1)
+    usage: Usage = Field(default_factory=Usage)
+    prompt_version: str = ""
