@@ -89,6 +89,8 @@ class SearchSettings(BaseModel):
     cache_ttl_s: int = 7 * 24 * 3600
     # longer than the longest job: a message whose worker died is redelivered after this
     visibility_timeout_s: int = 12 * 3600
+    queue: str = "websynth.search"  # the Celery queue jobs are sent to and workers consume
+    max_attempts: int = 5  # deliveries of one job before it is failed as a poison message
 
 
 class Settings(BaseSettings):
