@@ -1,0 +1,108 @@
+"""The three model interfaces WebMCTS searches through, and the values that cross them.
+
+The search never knows whether a proposer is an HTTP client, an in-process role or a script: it
+only sees these protocols. Each call covers one whole expansion (all candidates, all children), so
+an adapter can send a single batch request per role per expansion.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+from common.schemas import Candidate, HistoryStep, Usage
+
+
+@dataclass
+class NodeState:
+    """What a model needs to know about one node: the page it shows and how the agent got there.
+
+    ``history`` holds the steps from the root to this node (each step: the page *before* the
+    action, the reasoning and the action). ``url_history`` holds the URLs of the pages before this
+    one, oldest first, so a world model can answer ``go_back``. ``k`` is how many distinct
+    candidates the search wants; ``seed`` comes from the iteration's generator so that
+    deterministic backends give the same answers when a job is resumed.
+    """
+
+    objective: str
+    observation: str
+    url: str
+    history: list[HistoryStep] = field(default_factory=list)
+    url_history: list[str] = field(default_factory=list)
+    node_id: int = 0
+    depth: int = 0
+    k: int = 3
+    seed: int | None = None
+
+
+@dataclass
+class Proposal:
+    """The policy's answer for one node; ``error`` says why it is empty or short, if known."""
+
+    candidates: list[Candidate]
+    usage: Usage = field(default_factory=Usage)
+    error: str | None = None
+
+
+@dataclass
+class Prediction:
+    """The world model's next page for one action."""
+
+    observation: str
+    url: str
+    usage: Usage = field(default_factory=Usage)
+
+
+@dataclass
+class ScoreInput:
+    """One child to score: the trajectory up to and including its action, and the page it led to."""
+
+    trajectory: list[HistoryStep]
+    observation: str
+    url: str = ""
+    seed: int | None = None
+
+
+@dataclass
+class Score:
+    """The reward model's verdict: ``score`` 1-5, ``value`` in [0, 1] is what the search uses."""
+
+    score: int
+    reason: str
+    value: float
+    usage: Usage = field(default_factory=Usage)
+
+
+@runtime_checkable
+class Proposer(Protocol):
+    async def propose(self, state: NodeState) -> Proposal: ...
+
+
+@runtime_checkable
+class Predictor(Protocol):
+    async def predict(self, state: NodeState, actions: list[str]) -> list[Prediction | Exception]:
+        """One result per action, in order; a failing action is its exception, not a raise."""
+        ...
+
+
+@runtime_checkable
+class Scorer(Protocol):
+    async def score(self, objective: str, items: list[ScoreInput]) -> list[Score | Exception]:
+        """One result per item, in order; a failing item is its exception, not a raise."""
+        ...
+
+
+@runtime_checkable
+class PageCache(Protocol):
+    async def get_or_set(self, url: str, page: str) -> tuple[str, bool]:
+        """Store ``page`` under ``url`` unless one is there; return (page to use, hit)."""
+        ...
+
+
+@dataclass
+class Models:
+    """The three roles one search uses."""
+
+    proposer: Proposer
+    predictor: Predictor
+    scorer: Scorer
