@@ -1,0 +1,175 @@
+"""The search REST API's request and response bodies.
+
+A job's ``settings`` are resolved once, at submission, from the service defaults and the request's
+overrides, and stored with the job: a job runs with the budgets it was submitted with, whatever the
+worker's own defaults are when it is picked up (or picked up again after a crash).
+"""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Any, Literal
+
+from pydantic import BaseModel, Field
+
+from common.settings import SearchSettings
+
+JobStatusName = Literal["queued", "running", "succeeded", "failed", "cancelled"]
+
+
+class Budgets(BaseModel):
+    """Per-job overrides of the search defaults; the search stops at the first budget reached."""
+
+    iterations: int | None = Field(default=None, ge=1, le=100_000)
+    max_depth: int | None = Field(default=None, ge=1, le=100)
+    wall_time_s: float | None = Field(default=None, gt=0, le=7 * 24 * 3600)
+    max_tokens: int | None = Field(default=None, ge=1)
+
+
+class SearchOptions(Budgets):
+    """Budgets plus the knobs that shape one search."""
+
+    seed: int | None = None
+    k: int | None = Field(default=None, ge=1, le=32, description="distinct candidate actions per expansion")
+    exploration: float | None = Field(default=None, ge=0.0, le=100.0, description="UCB epsilon")
+    value_threshold: float | None = Field(default=None, ge=0.0, le=1.0)
+    trajectory_threshold: float | None = Field(default=None, ge=0.0, le=1.0)
+    stop_at_goal: bool | None = Field(default=None, description="end the search at the first goal leaf")
+
+    def resolve(self, defaults: SearchSettings, k_default: int) -> dict[str, Any]:
+        """The settings stored with the job: every knob has a value."""
+        chosen = self.model_dump(exclude_none=True)
+        base = {
+            "iterations": defaults.iterations,
+            "max_depth": defaults.max_depth,
+            "wall_time_s": defaults.wall_time_s,
+            "max_tokens": defaults.max_tokens,
+            "seed": defaults.seed,
+            "k": k_default,
+            "exploration": defaults.exploration,
+            "value_threshold": defaults.value_threshold,
+            "trajectory_threshold": defaults.trajectory_threshold,
+            "stop_at_goal": False,
+        }
+        return base | chosen
+
+
+class JobCreate(SearchOptions):
+    """One search task: what to achieve, from which page."""
+
+    objective: str = Field(min_length=1, max_length=10_000)
+    start_url: str = Field(default="", max_length=10_000)
+    observation: str = Field(
+        min_length=1, description="the start page as WebArena accessibility-tree text"
+    )
+    task_id: str | None = Field(default=None, max_length=128)
+
+
+class Progress(BaseModel):
+    iterations: int
+    nodes: int
+    best_value: float
+    cache_hits: int
+    cache_misses: int
+    trajectories: int
+    search_time_s: float
+
+
+class RoleCost(BaseModel):
+    calls: int = 0
+    failures: int = 0
+    prompt_tokens: int = 0
+    completion_tokens: int = 0
+    latency_s: float = 0.0
+
+
+class Cost(BaseModel):
+    prompt_tokens: int
+    completion_tokens: int
+    total_tokens: int
+    model_calls: int
+    model_failures: int
+    by_role: dict[str, RoleCost] = Field(default_factory=dict)
+
+
+class JobSummary(BaseModel):
+    id: str
+    status: JobStatusName
+    objective: str
+    start_url: str
+    task_id: str | None
+    stop_reason: str | None
+    cancel_requested: bool
+    error: str | None
+    iterations: int
+    nodes: int
+    best_value: float
+    created_at: datetime
+    finished_at: datetime | None
+
+
+class JobDetail(JobSummary):
+    settings: dict[str, Any]
+    attempts: int
+    worker_id: str | None
+    started_at: datetime | None
+    updated_at: datetime
+    progress: Progress
+    cost: Cost
+
+
+class JobPage(BaseModel):
+    items: list[JobSummary]
+    total: int
+    limit: int
+    offset: int
+    next_offset: int | None = Field(description="the offset of the next page, null on the last page")
+
+
+class RejectedConfig(BaseModel):
+    index: int = Field(description="position of the config in the submitted file")
+    task_id: str | None = None
+    reason: str
+
+
+class BulkResult(BaseModel):
+    accepted: list[JobSummary]
+    rejected: list[RejectedConfig]
+
+
+class TreeNode(BaseModel):
+    id: int
+    parent_id: int | None
+    depth: int
+    action: str | None
+    reasoning: str
+    observation: str
+    url: str
+    score: int | None
+    reason: str
+    reward_value: float | None
+    value: float
+    visits: int
+    terminal: bool
+    terminal_reason: str | None
+    expanded: bool
+    unexpandable_reason: str | None
+
+
+class TreeView(BaseModel):
+    job_id: str
+    objective: str
+    nodes: list[TreeNode]
+
+
+class TrajectoryView(BaseModel):
+    ordinal: int
+    kind: Literal["valuable", "rollback"]
+    node_path: list[int]
+    value: float
+    messages: list[dict[str, Any]]
+
+
+class TrajectoryList(BaseModel):
+    job_id: str
+    items: list[TrajectoryView]

@@ -1,0 +1,295 @@
+"""The search tree in the database: claim a job, write each iteration atomically, resume after a crash.
+
+Two guarantees make a redelivered job safe:
+
+- **One transaction per iteration.** An iteration's new nodes, its updated ancestors, its model
+  calls and the job's counters are committed together, so a worker killed mid-iteration leaves the
+  tree exactly as it was after the previous iteration; the resumed job re-runs the lost iteration
+  with that iteration's own seeded generator and produces the same nodes.
+- **A lease, fenced on every write.** Each delivery that claims the job increments
+  ``jobs.attempts`` and writes only ``WHERE attempts = <its claim>``. A worker that was presumed
+  dead but is still running (a network partition, a broker timeout) finds its lease gone at its
+  next commit and stops, instead of writing a second copy of the tree. ``UNIQUE(job_id,
+  node_index)`` backs this up at the database level.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from typing import Any
+
+from sqlalchemy import bindparam, delete, insert, select, update
+from sqlalchemy.orm import Session, sessionmaker
+
+from common.db import CallOutcome, Job, JobStatus, ModelCall, Node, Trajectory, transaction
+from common.db.base import utcnow
+from common.schemas import Usage
+from services.search.mcts import IterationReport, Tree
+from services.search.mcts import Node as TreeNode
+
+log = logging.getLogger(__name__)
+
+
+class LeaseLost(RuntimeError):
+    """Another delivery of this job has claimed it since; this worker must stop writing."""
+
+
+@dataclass
+class CallRecord:
+    """One model call as the accounting table stores it."""
+
+    role: str
+    outcome: CallOutcome = CallOutcome.OK
+    prompt_tokens: int = 0
+    completion_tokens: int = 0
+    latency_s: float = 0.0
+    error: str | None = None
+
+
+@dataclass
+class ClaimedJob:
+    """What a worker needs to run a job it has just claimed."""
+
+    id: str
+    lease: int
+    objective: str
+    start_url: str
+    start_observation: str
+    settings: dict[str, Any]
+    iterations: int
+    search_time_s: float
+    usage: Usage
+    cache_hits: int
+    cache_misses: int
+    resumed: bool
+
+
+@dataclass
+class ClaimRefused:
+    """The delivery must not run the job; ``status`` is the job's status afterwards (None: no such job)."""
+
+    status: str | None
+    reason: str
+
+
+@dataclass
+class IterationWrite:
+    report: IterationReport
+    node_count: int
+    best_value: float
+    search_time_s: float
+    calls: list[CallRecord] = field(default_factory=list)
+
+
+_MUTABLE = (
+    "action", "reasoning", "observation", "url", "score", "reason", "reward_value", "value", "visits",
+    "terminal", "terminal_reason", "expanded", "unexpandable_reason",
+)  # fmt: skip
+
+
+def node_row(job_id: str, node: TreeNode) -> dict[str, Any]:
+    row = {name: getattr(node, name) for name in _MUTABLE}
+    row.update(job_id=job_id, node_index=node.id, parent_index=node.parent_id, depth=node.depth)
+    return row
+
+
+def tree_node(row: Node) -> TreeNode:
+    return TreeNode(
+        id=row.node_index,
+        parent_id=row.parent_index,
+        depth=row.depth,
+        **{name: getattr(row, name) for name in _MUTABLE},
+    )
+
+
+class JobStore:
+    """Job state transitions and tree writes for the runner."""
+
+    def __init__(self, sessions: sessionmaker[Session]) -> None:
+        self.sessions = sessions
+
+    # --- lifecycle --------------------------------------------------------------------------------
+
+    def claim(self, job_id: str, worker_id: str, max_attempts: int) -> ClaimedJob | ClaimRefused:
+        """Take the job for this delivery: bump the lease, mark it running, plant the root node."""
+        with transaction(self.sessions) as session:
+            job = session.get(Job, job_id, with_for_update=True)
+            if job is None:
+                return ClaimRefused(None, f"no job {job_id}")
+            if JobStatus(job.status).finished:
+                return ClaimRefused(job.status, f"job already {job.status}")
+            if job.cancel_requested:
+                _finish(job, JobStatus.CANCELLED, "cancelled")
+                return ClaimRefused(job.status, "cancel requested before the job started")
+            job.attempts += 1
+            if job.attempts > max_attempts:
+                _finish(job, JobStatus.FAILED, None)
+                job.error = (
+                    f"gave up after {max_attempts} deliveries: the job keeps killing its worker "
+                    f"(last error: {job.error or 'none recorded'})"
+                )
+                return ClaimRefused(job.status, job.error)
+            resumed = job.status == JobStatus.RUNNING.value
+            job.status = JobStatus.RUNNING.value
+            job.worker_id = worker_id
+            job.started_at = job.started_at or utcnow()
+            has_root = session.scalar(
+                select(Node.id).where(Node.job_id == job_id, Node.node_index == 0)
+            )
+            if has_root is None:
+                root = Tree.new(job.objective, job.start_observation, job.start_url).root
+                session.execute(insert(Node), [node_row(job_id, root)])
+                job.node_count = 1
+            return ClaimedJob(
+                id=job.id,
+                lease=job.attempts,
+                objective=job.objective,
+                start_url=job.start_url,
+                start_observation=job.start_observation,
+                settings=dict(job.settings),
+                iterations=job.iterations,
+                search_time_s=job.search_time_s,
+                usage=Usage(prompt_tokens=job.prompt_tokens, completion_tokens=job.completion_tokens),
+                cache_hits=job.cache_hits,
+                cache_misses=job.cache_misses,
+                resumed=resumed,
+            )
+
+    def load_tree(self, job_id: str, objective: str) -> Tree:
+        """The job's tree as far as it was committed."""
+        with self.sessions() as session:
+            rows = session.scalars(select(Node).where(Node.job_id == job_id).order_by(Node.node_index)).all()
+        return Tree.from_nodes(objective, [tree_node(r) for r in rows])
+
+    def cancel_requested(self, job_id: str) -> bool:
+        with self.sessions() as session:
+            return bool(session.scalar(select(Job.cancel_requested).where(Job.id == job_id)))
+
+    # --- writes -----------------------------------------------------------------------------------
+
+    def save_iteration(self, job_id: str, lease: int, write: IterationWrite) -> None:
+        """Commit one iteration, or nothing (``LeaseLost`` when another delivery owns the job)."""
+        report = write.report
+        usage = report.usage
+        failures = sum(1 for c in write.calls if c.outcome != CallOutcome.OK)
+        with transaction(self.sessions) as session:
+            result = session.execute(
+                update(Job)
+                .where(Job.id == job_id, Job.attempts == lease, Job.iterations == report.iteration)
+                .values(
+                    iterations=report.iteration + 1,
+                    node_count=write.node_count,
+                    best_value=write.best_value,
+                    search_time_s=write.search_time_s,
+                    prompt_tokens=Job.prompt_tokens + usage.prompt_tokens,
+                    completion_tokens=Job.completion_tokens + usage.completion_tokens,
+                    cache_hits=Job.cache_hits + report.cache_hits,
+                    cache_misses=Job.cache_misses + report.cache_misses,
+                    model_calls=Job.model_calls + len(write.calls),
+                    model_failures=Job.model_failures + failures,
+                    updated_at=utcnow(),
+                )
+                .execution_options(synchronize_session=False)
+            )
+            if result.rowcount != 1:
+                raise LeaseLost(f"job {job_id}: lease {lease} lost before iteration {report.iteration}")
+            if report.new_nodes:
+                session.execute(insert(Node), [node_row(job_id, n) for n in report.new_nodes])
+            self._update_nodes(session, job_id, report.updated_nodes)
+            self._add_calls(session, job_id, report.iteration, write.calls)
+
+    def finish(
+        self,
+        job_id: str,
+        lease: int,
+        status: JobStatus,
+        stop_reason: str | None,
+        *,
+        trajectories: list[dict[str, Any]] | None = None,
+        calls: list[CallRecord] | None = None,
+        error: str | None = None,
+    ) -> None:
+        """End the job; its trajectories (replacing any earlier attempt's) land in the same transaction."""
+        calls = calls or []
+        with transaction(self.sessions) as session:
+            job = self._fenced(session, job_id, lease)
+            _finish(job, status, stop_reason)
+            job.error = error
+            if trajectories is not None:
+                session.execute(delete(Trajectory).where(Trajectory.job_id == job_id))
+                for ordinal, t in enumerate(trajectories):
+                    session.add(Trajectory(job_id=job_id, ordinal=ordinal, **t))
+                job.trajectory_count = len(trajectories)
+            for call in calls:
+                job.prompt_tokens += call.prompt_tokens
+                job.completion_tokens += call.completion_tokens
+                job.model_calls += 1
+                job.model_failures += call.outcome != CallOutcome.OK
+            self._add_calls(session, job_id, None, calls)
+
+    def fail(self, job_id: str, lease: int | None, error: str) -> None:
+        """Record an unexpected error; with ``lease`` None the job is failed whoever holds it."""
+        with transaction(self.sessions) as session:
+            job = (
+                session.get(Job, job_id, with_for_update=True)
+                if lease is None
+                else self._fenced(session, job_id, lease)
+            )
+            if job is None:
+                return
+            _finish(job, JobStatus.FAILED, "error")
+            job.error = error
+
+    # --- helpers ----------------------------------------------------------------------------------
+
+    @staticmethod
+    def _fenced(session: Session, job_id: str, lease: int) -> Job:
+        job = session.get(Job, job_id, with_for_update=True)
+        if job is None or job.attempts != lease:
+            raise LeaseLost(f"job {job_id}: lease {lease} lost")
+        return job
+
+    @staticmethod
+    def _update_nodes(session: Session, job_id: str, nodes: list[TreeNode]) -> None:
+        if not nodes:
+            return
+        table = Node.__table__
+        stmt = (
+            table.update()
+            .where(table.c.job_id == bindparam("b_job_id"), table.c.node_index == bindparam("b_node_index"))
+            .values({name: bindparam(f"b_{name}") for name in (*_MUTABLE, "updated_at")})
+        )
+        now = utcnow()
+        params = []
+        for node in nodes:
+            row = {f"b_{name}": getattr(node, name) for name in _MUTABLE}
+            row.update(b_job_id=job_id, b_node_index=node.id, b_updated_at=now)
+            params.append(row)
+        session.connection().execute(stmt, params)
+
+    @staticmethod
+    def _add_calls(session: Session, job_id: str, iteration: int | None, calls: list[CallRecord]) -> None:
+        if calls:
+            session.execute(
+                insert(ModelCall),
+                [
+                    {
+                        "job_id": job_id,
+                        "iteration": iteration,
+                        "role": c.role,
+                        "prompt_tokens": c.prompt_tokens,
+                        "completion_tokens": c.completion_tokens,
+                        "latency_s": c.latency_s,
+                        "outcome": c.outcome.value,
+                        "error": c.error,
+                    }
+                    for c in calls
+                ],
+            )
+
+
+def _finish(job: Job, status: JobStatus, stop_reason: str | None) -> None:
+    job.status = status.value
+    job.stop_reason = stop_reason
+    job.finished_at = utcnow()
