@@ -308,9 +308,7 @@ def extract_action(reply: str) -> Action:
         if blocks:
             candidate = _strip_language_tag(blocks[-1])
     if candidate is None or not candidate.strip():
-        raise NoActionFoundError(
-            f"no action in the reply: expected '{SUMMARY_PHRASE} ```action [arg]```'"
-        )
+        raise NoActionFoundError(f"no action in the reply: expected '{SUMMARY_PHRASE} ```action [arg]```'")
     return parse_action(candidate)
 
 
