@@ -1,0 +1,1 @@
+"""Shared test helpers (model checkpoints built offline); import from tests.helpers.models."""
