@@ -47,6 +47,7 @@ class Task:
     start_url: str
     goal_url: str
     answer: str
+    answer_reason: str  # the policy's reasoning for ``stop [answer]`` on the goal page
     must_include: tuple[str, ...]
     config: dict[str, Any] = field(compare=False)
 
@@ -122,12 +123,13 @@ def load_site() -> Site:
         Transition(t["url"], t["action"], t["next_url"], t["reason"]) for t in raw["transitions"]
     )
     t = raw["task"]
-    config = {k: v for k, v in t.items() if k not in ("goal_url", "answer")}
+    config = {k: v for k, v in t.items() if k not in ("goal_url", "answer", "answer_reason")}
     task = Task(
         intent=t["intent"],
         start_url=t["start_url"],
         goal_url=t["goal_url"],
         answer=t["answer"],
+        answer_reason=t["answer_reason"],
         must_include=tuple(t["eval"]["reference_answers"]["must_include"]),
         config=config,
     )
