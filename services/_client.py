@@ -1,0 +1,166 @@
+"""The async HTTP client the three service clients share.
+
+A caller (the search worker) needs to tell apart "my request was wrong" (fix the caller), "the
+model misbehaved" (mark the node unexpandable, go on) and "the service is down" (retry the job
+later); each is its own ``ServiceError`` subclass carrying the server's ``detail``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+from typing import Any, Self, TypeVar
+
+import httpx
+from pydantic import BaseModel, ValidationError
+
+from common.schemas import BatchResponse, ErrorBody
+
+M = TypeVar("M", bound=BaseModel)
+
+
+class ServiceError(RuntimeError):
+    """A model service did not give a usable answer; ``detail`` is the server's reason."""
+
+    def __init__(self, detail: str, *, status: int | None = None, kind: str = "error") -> None:
+        super().__init__(f"{kind} ({status}): {detail}" if status is not None else f"{kind}: {detail}")
+        self.detail = detail
+        self.status = status
+        self.kind = kind
+
+
+class BadRequestError(ServiceError):
+    """The service refused the request as invalid (4xx other than 401): the caller must change it."""
+
+
+class UnauthorizedError(ServiceError):
+    """The bearer token was missing or wrong (401)."""
+
+
+class ModelOutputError(ServiceError):
+    """The model's output stayed malformed after the service's retries (502)."""
+
+
+class ServiceUnavailableError(ServiceError):
+    """The service or its backend could not be reached, timed out, or answered 503."""
+
+
+class BatchItemError(ServiceError):
+    """One item of a batch failed on the server; the other items are unaffected."""
+
+
+def _error_for(response: httpx.Response) -> ServiceError:
+    try:
+        body = ErrorBody.model_validate_json(response.content)
+        detail, kind = body.detail, body.kind
+    except ValidationError:
+        detail, kind = response.text[:500] or response.reason_phrase, "http"
+    status = response.status_code
+    if status == 401:
+        cls: type[ServiceError] = UnauthorizedError
+    elif status == 502:
+        cls = ModelOutputError
+    elif status in (503, 504):
+        cls = ServiceUnavailableError
+    elif 400 <= status < 500:
+        cls = BadRequestError
+    else:
+        cls = ServiceError
+    return cls(detail, status=status, kind=kind)
+
+
+def _item_error(message: str) -> BatchItemError:
+    """Batch item errors read ``<kind>: <detail>`` (see ``services.http.item_error``)."""
+    kind, sep, detail = message.partition(": ")
+    return BatchItemError(detail, kind=kind) if sep else BatchItemError(message)
+
+
+class ServiceClient:
+    """One service's base URL, token and connection pool.
+
+    Connection failures and 503s are retried ``retries`` times with exponential backoff; a 502 is
+    not (the server already retried the model), nor is a timeout (the server may still be working).
+    """
+
+    def __init__(
+        self,
+        base_url: str,
+        token: str | None = None,
+        timeout: float = 300.0,
+        *,
+        retries: int = 2,
+        backoff_s: float = 0.5,
+        transport: httpx.AsyncBaseTransport | None = None,
+    ) -> None:
+        headers = {"Authorization": f"Bearer {token}"} if token else {}
+        self._http = httpx.AsyncClient(
+            base_url=base_url.rstrip("/"), headers=headers, timeout=timeout, transport=transport
+        )
+        self._retries = retries
+        self._backoff_s = backoff_s
+
+    async def __aenter__(self) -> Self:
+        return self
+
+    async def __aexit__(self, *_: object) -> None:
+        await self.aclose()
+
+    async def aclose(self) -> None:
+        await self._http.aclose()
+
+    async def health(self) -> dict[str, Any]:
+        response = await self._send("GET", "/healthz")
+        return response.json()
+
+    async def _send(self, method: str, path: str, content: bytes | None = None) -> httpx.Response:
+        headers = {"Content-Type": "application/json"} if content is not None else None
+        for attempt in range(self._retries + 1):
+            last = attempt == self._retries
+            try:
+                response = await self._http.request(method, path, content=content, headers=headers)
+            except httpx.TimeoutException as exc:
+                raise ServiceUnavailableError(
+                    f"no answer from {self._http.base_url}{path} within the timeout ({type(exc).__name__})",
+                    kind="timeout",
+                ) from exc
+            except httpx.TransportError as exc:
+                if last:
+                    raise ServiceUnavailableError(
+                        f"cannot reach {self._http.base_url}{path}: {exc!r}", kind="unreachable"
+                    ) from exc
+            else:
+                if response.is_success:
+                    return response
+                if response.status_code != 503 or last:
+                    raise _error_for(response)
+            await asyncio.sleep(self._backoff_s * 2**attempt)
+        raise AssertionError("unreachable")  # the loop always returns or raises on its last attempt
+
+    async def _call(self, path: str, payload: BaseModel, response_type: type[M]) -> M:
+        response = await self._send("POST", path, payload.model_dump_json().encode())
+        return response_type.model_validate_json(response.content)
+
+    async def _call_batch(
+        self, path: str, payloads: list[BaseModel], response_type: type[M]
+    ) -> list[M | Exception]:
+        """Results in request order; a failed item is a ``BatchItemError`` in its place.
+
+        A failure of the whole request (bad token, batch too large, service down) raises instead,
+        since no item got an answer.
+        """
+        if not payloads:
+            return []
+        body = json.dumps({"items": [p.model_dump(mode="json") for p in payloads]}).encode()
+        response = await self._send("POST", path, body)
+        parsed = BatchResponse[response_type].model_validate_json(response.content)  # type: ignore[valid-type]
+        if len(parsed.results) != len(payloads):
+            raise ServiceError(
+                f"batch of {len(payloads)} answered with {len(parsed.results)} results", kind="protocol"
+            )
+        out: list[M | Exception] = []
+        for item in parsed.results:
+            if item.ok and item.result is not None:
+                out.append(item.result)
+            else:
+                out.append(_item_error(item.error or "the service gave no reason"))
+        return out

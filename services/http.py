@@ -1,0 +1,417 @@
+"""What the three model services share: auth, body limit, metrics, error answers, endpoints.
+
+Every service is the same shape (one verb, single + batch, health, metrics) over a different role
+object, so the shape lives here once and each ``services/<role>/app.py`` only names its verb.
+
+Errors: every answer that is not a 2xx carries ``ErrorBody`` (``detail`` says what was wrong,
+``kind`` says which class of problem). Bad input of any sort is a 4xx; a model that keeps
+misbehaving is a 502; a backend that cannot be reached is a 503. A 500 means a bug here.
+"""
+
+# No ``from __future__ import annotations`` here: FastAPI reads the endpoint annotations built
+# inside ``add_verb`` at runtime, and they refer to the request models passed in as arguments.
+
+import asyncio
+import logging
+import secrets
+import time
+from collections.abc import Awaitable, Callable
+from contextlib import asynccontextmanager
+from typing import Any, TypeVar
+
+from fastapi import Depends, FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse, Response
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, Counter, Histogram, generate_latest
+from pydantic import BaseModel
+from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from common.llm import LLMBackend, LLMError
+from common.schemas import BatchItemResult, BatchRequest, BatchResponse, ErrorBody, Usage
+from common.settings import ServiceSettings
+from services.roles import RoleError, RoleInputError
+
+log = logging.getLogger(__name__)
+
+Req = TypeVar("Req", bound=BaseModel)
+Resp = TypeVar("Resp", bound=BaseModel)
+
+
+class ApiError(Exception):
+    """An error answer raised from inside an endpoint or dependency."""
+
+    def __init__(self, status: int, detail: str, kind: str, headers: dict[str, str] | None = None) -> None:
+        super().__init__(detail)
+        self.status = status
+        self.detail = detail
+        self.kind = kind
+        self.headers = headers
+
+
+def error_response(
+    status: int, detail: str, kind: str, headers: dict[str, str] | None = None
+) -> JSONResponse:
+    return JSONResponse(ErrorBody(detail=detail, kind=kind).model_dump(), status_code=status, headers=headers)
+
+
+# --- metrics --------------------------------------------------------------------------------------
+
+
+class ServiceMetrics:
+    """The Prometheus series of one service, in a registry of its own.
+
+    A registry per app (not the global default) lets tests run several services in one process and
+    read each one's numbers without the others leaking in.
+    """
+
+    def __init__(self, role: str) -> None:
+        self.role = role
+        self.registry = CollectorRegistry()
+        self.requests = Counter(
+            "websynth_requests",
+            "HTTP requests answered",
+            ["role", "endpoint", "status"],
+            registry=self.registry,
+        )
+        self.latency = Histogram(
+            "websynth_request_latency_seconds",
+            "Time to answer one HTTP request",
+            ["role", "endpoint"],
+            buckets=(0.01, 0.05, 0.1, 0.25, 0.5, 1, 2.5, 5, 10, 30, 60, 120, 300),
+            registry=self.registry,
+        )
+        self.prompt_tokens = Counter(
+            "websynth_prompt_tokens", "Prompt tokens sent to the model", ["role"], registry=self.registry
+        )
+        self.completion_tokens = Counter(
+            "websynth_completion_tokens", "Completion tokens generated", ["role"], registry=self.registry
+        )
+        self.model_calls = Counter(
+            "websynth_model_calls", "Backend generate calls", ["role"], registry=self.registry
+        )
+        self.parse_failures = Counter(
+            "websynth_parse_failures",
+            "Model replies that could not be used, by kind",
+            ["role", "kind"],
+            registry=self.registry,
+        )
+        self.errors = Counter(
+            "websynth_errors",
+            "Requests or batch items that failed, by kind",
+            ["role", "kind"],
+            registry=self.registry,
+        )
+
+    def observe_request(self, endpoint: str, status: int, seconds: float) -> None:
+        self.requests.labels(self.role, endpoint, str(status)).inc()
+        self.latency.labels(self.role, endpoint).observe(seconds)
+
+    def add_usage(self, usage: Usage) -> None:
+        self.prompt_tokens.labels(self.role).inc(usage.prompt_tokens)
+        self.completion_tokens.labels(self.role).inc(usage.completion_tokens)
+        self.model_calls.labels(self.role).inc(usage.calls)
+
+    def parse_failure(self, kind: str) -> None:
+        self.parse_failures.labels(self.role, kind).inc()
+
+    def error(self, kind: str) -> None:
+        self.errors.labels(self.role, kind).inc()
+
+    def render(self) -> bytes:
+        return generate_latest(self.registry)
+
+
+class MetricsMiddleware:
+    """Counts every answer, including those given before routing (401, 413, 404).
+
+    The endpoint label is the request path when it is one of the app's routes and ``other``
+    otherwise, so a scanner probing random paths cannot blow up the label set.
+    """
+
+    def __init__(self, app: ASGIApp, metrics: ServiceMetrics, paths: Callable[[], set[str]]) -> None:
+        self.app = app
+        self.metrics = metrics
+        self.paths = paths
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        started = time.perf_counter()
+        status = 500
+
+        async def send_and_record(message: Message) -> None:
+            nonlocal status
+            if message["type"] == "http.response.start":
+                status = message["status"]
+            await send(message)
+
+        try:
+            await self.app(scope, receive, send_and_record)
+        finally:
+            path = scope["path"]
+            endpoint = path if path in self.paths() else "other"
+            self.metrics.observe_request(endpoint, status, time.perf_counter() - started)
+
+
+# --- request body limit ---------------------------------------------------------------------------
+
+
+class BodySizeLimitMiddleware:
+    """Refuses bodies over ``max_bytes`` with a 413 before the app parses a byte of them.
+
+    A declared ``Content-Length`` over the limit is refused at once; a chunked body is counted as
+    it arrives, so a client cannot get around the limit by not declaring a length.
+    """
+
+    def __init__(self, app: ASGIApp, max_bytes: int) -> None:
+        self.app = app
+        self.max_bytes = max_bytes
+
+    def _too_large(self, size: str) -> JSONResponse:
+        return error_response(
+            413, f"request body of {size} bytes exceeds the limit of {self.max_bytes} bytes", "too_large"
+        )
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        declared = dict(scope["headers"]).get(b"content-length")
+        if declared is not None and declared.isdigit() and int(declared) > self.max_bytes:
+            await self._too_large(declared.decode())(scope, receive, send)
+            return
+        chunks: list[bytes] = []
+        size = 0
+        while True:
+            message = await receive()
+            if message["type"] != "http.request":  # the client went away
+                return
+            chunk = message.get("body", b"")
+            size += len(chunk)
+            if size > self.max_bytes:
+                await self._too_large(f"more than {self.max_bytes}")(scope, receive, send)
+                return
+            chunks.append(chunk)
+            if not message.get("more_body", False):
+                break
+        body = b"".join(chunks)
+        replayed = False
+
+        async def replay() -> Message:
+            nonlocal replayed
+            if not replayed:
+                replayed = True
+                return {"type": "http.request", "body": body, "more_body": False}
+            return await receive()
+
+        await self.app(scope, replay, send)
+
+
+# --- auth -----------------------------------------------------------------------------------------
+
+
+def bearer_auth(token: str | None) -> Callable[..., Awaitable[None]]:
+    """A dependency that requires ``Authorization: Bearer <token>`` when a token is configured."""
+    scheme = HTTPBearer(auto_error=False, description="the service's WEBSYNTH_<ROLE>__AUTH_TOKEN")
+
+    async def check(credentials: HTTPAuthorizationCredentials | None = Depends(scheme)) -> None:
+        if token is None:
+            return
+        challenge = {"WWW-Authenticate": "Bearer"}
+        if credentials is None:
+            raise ApiError(
+                401, "missing bearer token: send 'Authorization: Bearer <token>'", "unauthorized", challenge
+            )
+        if not secrets.compare_digest(credentials.credentials.encode(), token.encode()):
+            raise ApiError(401, "invalid bearer token", "unauthorized", challenge)
+
+    return check
+
+
+# --- error answers --------------------------------------------------------------------------------
+
+
+def describe_validation(exc: RequestValidationError) -> str:
+    """One line per problem, each naming the field path, e.g. ``items.0.action: Field required``."""
+    problems = []
+    for err in exc.errors():
+        loc = [str(part) for part in err.get("loc", ()) if part != "body"]
+        where = ".".join(loc) or "body"
+        if err.get("type") == "json_invalid":
+            problems.append(f"body is not valid JSON ({err.get('ctx', {}).get('error', err.get('msg'))})")
+        else:
+            problems.append(f"{where}: {err.get('msg')}")
+    return "; ".join(problems) or "invalid request"
+
+
+def install_error_handlers(app: FastAPI, metrics: ServiceMetrics) -> None:
+    """Map every failure to an ``ErrorBody`` answer with the right status."""
+
+    @app.exception_handler(RequestValidationError)
+    async def on_validation(_: Request, exc: RequestValidationError) -> JSONResponse:
+        metrics.error("validation")
+        return error_response(422, describe_validation(exc), "validation")
+
+    @app.exception_handler(ApiError)
+    async def on_api_error(_: Request, exc: ApiError) -> JSONResponse:
+        metrics.error(exc.kind)
+        return error_response(exc.status, exc.detail, exc.kind, exc.headers)
+
+    @app.exception_handler(StarletteHTTPException)
+    async def on_http(_: Request, exc: StarletteHTTPException) -> JSONResponse:
+        return error_response(exc.status_code, str(exc.detail), "http", exc.headers)
+
+    @app.exception_handler(RoleInputError)
+    async def on_bad_input(_: Request, exc: RoleInputError) -> JSONResponse:
+        metrics.error("invalid_input")
+        return error_response(422, str(exc), "invalid_input")
+
+    @app.exception_handler(RoleError)
+    async def on_role_error(_: Request, exc: RoleError) -> JSONResponse:
+        metrics.error("model_output")
+        metrics.add_usage(exc.usage)
+        return error_response(502, str(exc), "model_output")
+
+    @app.exception_handler(LLMError)
+    async def on_backend_error(_: Request, exc: LLMError) -> JSONResponse:
+        metrics.error("backend_unavailable")
+        return error_response(503, f"model backend failed: {exc}", "backend_unavailable")
+
+    @app.exception_handler(Exception)
+    async def on_bug(_: Request, exc: Exception) -> JSONResponse:
+        log.exception("unhandled error")
+        metrics.error("internal")
+        return error_response(500, f"internal error ({type(exc).__name__})", "internal")
+
+
+def item_error(exc: BaseException, metrics: ServiceMetrics) -> str:
+    """The ``error`` of a failed batch item, prefixed with the kind its single call would report."""
+    if isinstance(exc, RoleInputError):
+        kind = "invalid_input"
+    elif isinstance(exc, RoleError):
+        kind = "model_output"
+        metrics.add_usage(exc.usage)
+    elif isinstance(exc, LLMError):
+        kind = "backend_unavailable"
+    else:
+        log.error("unhandled error in a batch item", exc_info=exc)
+        kind = "internal"
+    metrics.error(kind)
+    return f"{kind}: {exc}"
+
+
+ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
+    401: {"model": ErrorBody, "description": "missing or wrong bearer token"},
+    413: {"model": ErrorBody, "description": "body or batch too large"},
+    422: {"model": ErrorBody, "description": "the request is invalid (the detail names the field)"},
+    502: {"model": ErrorBody, "description": "the model's output stayed malformed after retries"},
+    503: {"model": ErrorBody, "description": "the model backend could not answer"},
+}
+
+
+# --- the app --------------------------------------------------------------------------------------
+
+
+def create_service_app(
+    *, role: str, title: str, settings: ServiceSettings, backend: LLMBackend, metrics: ServiceMetrics
+) -> FastAPI:
+    """A FastAPI app with health, metrics, limits and error handling; the caller adds its verb."""
+
+    @asynccontextmanager
+    async def lifespan(_: FastAPI):  # type: ignore[no-untyped-def]
+        yield
+        await backend.aclose()
+
+    app = FastAPI(
+        title=title,
+        version="1",
+        lifespan=lifespan,
+        description=f"WebSynthesis {role} service over the `{backend.name}` backend.",
+    )
+    install_error_handlers(app, metrics)
+
+    @app.get("/healthz", tags=["ops"])
+    async def healthz() -> dict[str, str]:
+        return {"status": "ok", "role": role, "backend": backend.name, "model": backend.model}
+
+    @app.get("/metrics", tags=["ops"], response_class=Response)
+    async def prometheus() -> Response:
+        return Response(metrics.render(), media_type=CONTENT_TYPE_LATEST)
+
+    # Added in reverse order of execution: metrics sees everything, including 413s.
+    app.add_middleware(BodySizeLimitMiddleware, max_bytes=settings.max_request_bytes)
+    app.add_middleware(
+        MetricsMiddleware, metrics=metrics, paths=lambda: {getattr(r, "path", "") for r in app.router.routes}
+    )
+    return app
+
+
+def add_verb(
+    app: FastAPI,
+    *,
+    verb: str,
+    call: Callable[[Req], Awaitable[Resp]],
+    request_model: type[Req],
+    response_model: type[Resp],
+    settings: ServiceSettings,
+    metrics: ServiceMetrics,
+    summary: str,
+) -> None:
+    """``POST /v1/<verb>`` and ``POST /v1/<verb>/batch`` over one role method.
+
+    The batch runs its items concurrently (the backend batches or queues them as it can) and fails
+    only the items that fail.
+    """
+    auth = [Depends(bearer_auth(settings.auth_token))]
+    batch_request: Any = BatchRequest[request_model]  # type: ignore[valid-type]
+    batch_response: Any = BatchResponse[response_model]  # type: ignore[valid-type]
+
+    async def single(req: request_model) -> response_model:  # type: ignore[valid-type]
+        resp = await call(req)
+        metrics.add_usage(resp.usage)  # type: ignore[attr-defined]
+        return resp
+
+    async def batch(req: batch_request) -> batch_response:
+        if len(req.items) > settings.max_batch:
+            raise ApiError(
+                413, f"batch of {len(req.items)} items exceeds the limit of {settings.max_batch}", "too_large"
+            )
+        outcomes = await asyncio.gather(*(call(item) for item in req.items), return_exceptions=True)
+        results = []
+        usage = Usage()
+        for outcome in outcomes:
+            if isinstance(outcome, BaseException):
+                if not isinstance(outcome, Exception):  # cancellation and the like are not item errors
+                    raise outcome
+                if isinstance(outcome, RoleError):
+                    usage = usage + outcome.usage
+                results.append(BatchItemResult[response_model](ok=False, error=item_error(outcome, metrics)))
+            else:
+                metrics.add_usage(outcome.usage)  # type: ignore[attr-defined]
+                usage = usage + outcome.usage  # type: ignore[attr-defined]
+                results.append(BatchItemResult[response_model](ok=True, result=outcome))
+        return batch_response(results=results, usage=usage)
+
+    app.add_api_route(
+        f"/v1/{verb}",
+        single,
+        methods=["POST"],
+        dependencies=auth,
+        summary=summary,
+        response_model=response_model,
+        responses=ERROR_RESPONSES,
+        tags=[verb],
+    )
+    app.add_api_route(
+        f"/v1/{verb}/batch",
+        batch,
+        methods=["POST"],
+        dependencies=auth,
+        summary=f"{summary} (many at once)",
+        response_model=batch_response,
+        responses=ERROR_RESPONSES,
+        tags=[verb],
+    )

@@ -1,0 +1,73 @@
+"""What the three role objects share: their errors, usage accounting and per-attempt seeds.
+
+A role turns one request into prompts, calls its backend and parses the reply. Two things can go
+wrong and they must stay distinguishable all the way to the HTTP answer: the *caller* sent
+something unusable (``RoleInputError``, a 422), or the *model* kept answering in a shape we cannot
+parse (``RoleError``, a 502). Neither is ever papered over with a default value.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Callable
+
+from common.llm import Generation
+from common.observation import Observation, parse_observation
+from common.schemas import Usage
+
+# Called once per parse failure with its kind ("malformed_action", "malformed_page", ...) so the
+# service can count them in /metrics without the role knowing about Prometheus.
+ParseObserver = Callable[[str], None]
+
+
+class RoleError(RuntimeError):
+    """The model's output was still unusable after the bounded retries.
+
+    ``usage`` carries the tokens the failed attempts spent, so they are still accounted for.
+    """
+
+    def __init__(self, message: str, usage: Usage | None = None) -> None:
+        super().__init__(message)
+        self.usage = usage or Usage()
+
+
+class RoleInputError(ValueError):
+    """The request itself is unusable (an action that does not parse, a page that is not a tree)."""
+
+
+def usage_of(generation: Generation) -> Usage:
+    """One backend call as ``Usage``; roles add these up over rounds and retries."""
+    return Usage(
+        prompt_tokens=generation.prompt_tokens,
+        completion_tokens=generation.completion_tokens,
+        latency_s=generation.latency_s,
+        calls=1,
+    )
+
+
+def attempt_seed(seed: int | None, attempt: int) -> int | None:
+    """The seed of the ``attempt``-th backend call of one request.
+
+    Attempt 0 uses the caller's seed unchanged; later attempts derive a new seed from it so that a
+    retry or a new sampling round does not replay the same samples, yet the whole request stays
+    reproducible. No seed means the backend samples freely on every attempt.
+    """
+    if seed is None or attempt == 0:
+        return seed
+    digest = hashlib.sha256(f"{seed}:{attempt}".encode()).digest()
+    return int.from_bytes(digest[:4], "big") & 0x7FFFFFFF
+
+
+def ignore_parse_failure(kind: str) -> None:
+    """The default observer: roles used outside a service count nothing."""
+
+
+def parse_page(text: str, what: str) -> Observation:
+    """A request's page as a tree; an unparsable or empty page is the caller's error (422)."""
+    try:
+        page = parse_observation(text)
+    except ValueError as exc:
+        raise RoleInputError(f"{what} is not an accessibility tree: {exc}") from exc
+    if not page.elements:
+        raise RoleInputError(f"{what} has no elements: expected WebArena accessibility-tree lines")
+    return page

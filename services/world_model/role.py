@@ -1,0 +1,123 @@
+"""The world-model role: the page an action leads to, and its URL (paper, section 3.2).
+
+The predicted page must parse as a WebArena accessibility tree with at least one element; anything
+else is retried with a derived seed, then reported as a ``RoleError`` naming the last problem.
+
+The next URL matters as much as the page: the search's URL cache keys pages by it, so two branches
+that reach the same URL see the same page. It is decided in this order (``url_source``):
+
+- ``goto``: a ``goto [url]`` action goes to its URL;
+- ``history``: ``go_back`` returns to the last entry of ``url_history``;
+- ``model``: the URL the model stated in its reply;
+- ``derived``: otherwise ``<current URL without fragment>#ws-<h>``, where ``h`` is the first eight
+  hex digits of sha256(``<current URL>\\n<canonical action>``). The key is stable (the same action
+  on the same page always gives it), distinct per action and per page, and chains: an action
+  taken on a derived URL hashes that URL, so the path that led here stays part of the key.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from urllib.parse import urldefrag
+
+from common import prompts
+from common.actions import Action, ActionParseError, ActionType, parse_action, validate
+from common.llm import LLMBackend
+from common.observation import parse_observation
+from common.schemas import Usage, WorldModelRequest, WorldModelResponse
+from common.settings import WorldModelSettings
+from services.roles import (
+    ParseObserver,
+    RoleError,
+    RoleInputError,
+    attempt_seed,
+    ignore_parse_failure,
+    parse_page,
+    usage_of,
+)
+
+__all__ = ["RoleError", "WorldModel", "derived_url"]
+
+
+def derived_url(url: str, action: Action) -> str:
+    """The stable stand-in URL of a page the model gave no URL for (see the module docstring)."""
+    digest = hashlib.sha256(f"{url}\n{action}".encode()).hexdigest()[:8]
+    return f"{urldefrag(url).url}#ws-{digest}"
+
+
+def parse_request_action(text: str) -> Action:
+    try:
+        return parse_action(text)
+    except ActionParseError as exc:
+        raise RoleInputError(f"action {text!r} is not a WebArena action: {exc}") from exc
+
+
+class WorldModel:
+    def __init__(
+        self,
+        backend: LLMBackend,
+        settings: WorldModelSettings,
+        observer: ParseObserver = ignore_parse_failure,
+    ) -> None:
+        self.backend = backend
+        self.settings = settings
+        self.observer = observer
+
+    async def predict(self, req: WorldModelRequest) -> WorldModelResponse:
+        action = parse_request_action(req.action)
+        page = parse_page(req.observation, "observation")
+        if not validate(action, page):
+            raise RoleInputError(
+                f"action {action} names element [{action.element_id}], which is not on the page"
+            )
+        messages = prompts.world_model_messages(
+            observation=req.observation, url=req.url, action=str(action), objective=req.objective
+        )
+        usage = Usage()
+        problem = ""
+        attempts = self.settings.retries + 1
+        for attempt in range(attempts):
+            generation = await self.backend.generate(
+                messages,
+                n=1,
+                temperature=self.settings.llm.temperature,
+                max_tokens=self.settings.llm.max_tokens,
+                seed=attempt_seed(req.seed, attempt),
+            )
+            usage = usage + usage_of(generation)
+            reply = generation.texts[0]
+            predicted, problem = self._read_page(reply)
+            if not problem:
+                url, source = self._next_url(req, action, reply)
+                return WorldModelResponse(
+                    observation=predicted,
+                    url=url,
+                    url_source=source,
+                    usage=usage,
+                    prompt_version=prompts.WORLD_MODEL.version,
+                )
+            self.observer("malformed_page")
+        raise RoleError(f"world model gave no usable page in {attempts} attempts; last: {problem}", usage)
+
+    @staticmethod
+    def _read_page(reply: str) -> tuple[str, str]:
+        """``(page, "")`` when the reply holds a proper tree, else ``("", why not)``."""
+        try:
+            page = prompts.extract_predicted_page(reply)
+            tree = parse_observation(page)
+        except ValueError as exc:  # PageParseError or the tree parser's error, each with its reason
+            return "", str(exc)
+        if not tree.elements:
+            return "", "the predicted page has no elements"
+        return page, ""
+
+    @staticmethod
+    def _next_url(req: WorldModelRequest, action: Action, reply: str) -> tuple[str, str]:
+        if action.type is ActionType.GOTO and action.text:
+            return action.text, "goto"
+        if action.type is ActionType.GO_BACK and req.url_history:
+            return req.url_history[-1], "history"
+        stated = prompts.extract_predicted_url(reply, base_url=req.url or None)
+        if stated:
+            return stated, "model"
+        return derived_url(req.url, action), "derived"

@@ -1,0 +1,147 @@
+"""World-model role on real WebArena pages with scripted replies: prompt, page, URL, retries, bad input."""
+
+from __future__ import annotations
+
+import asyncio
+import hashlib
+
+import pytest
+
+from common.schemas import WorldModelRequest
+from common.settings import WorldModelSettings
+from services.roles import RoleError, RoleInputError, attempt_seed
+from services.world_model.role import WorldModel, derived_url
+
+
+def wm_reply(page: str, url: str | None = None) -> str:
+    """A reply in the template's format: reasoning, the URL line, the phrase and the fenced page."""
+    url_line = f"URL: {url}\n" if url else ""
+    return (
+        f"Let's think step-by-step. The click opens the forum.\n{url_line}"
+        f"In summary, the next web page observation is ```{page}``` [END]"
+    )
+
+
+def predict(
+    rounds, page, action: str, retries: int = 2, observed: list[str] | None = None, **request: object
+):
+    role = WorldModel(
+        rounds.backend,
+        WorldModelSettings(retries=retries),
+        observer=observed.append if observed is not None else (lambda kind: None),
+    )
+    req = WorldModelRequest(observation=page.observation, url=page.url, action=action, **request)
+    return asyncio.run(role.predict(req))
+
+
+def test_prompt_has_objective_page_url_and_canonical_action(scripted, admin_page, forum_page):
+    rounds = scripted([wm_reply(forum_page.observation, forum_page.url)])
+    field = admin_page.ids[2]
+    predict(rounds, admin_page, f"type [{field}] [Zing Jump Rope]", objective=admin_page.objective)
+    system, user = rounds.calls[0]["messages"]
+    assert "predict the next web page observation" in system["content"]
+    assert "In summary, the next web page observation is" in system["content"]
+    text = user["content"]
+    assert text.startswith(f"OBJECTIVE:\n{admin_page.objective}\n\n")
+    page_block = f"Current web page observation:\n{admin_page.observation}\nURL: {admin_page.url}\n\n"
+    action_block = f"Executed action:\ntype [{field}] [Zing Jump Rope] [1]\n\n"  # the canonical form
+    assert text.index(page_block) < text.index(action_block)
+
+
+def test_returns_the_predicted_page_and_the_url_the_model_stated(scripted, admin_page, forum_page):
+    rounds = scripted([wm_reply(forum_page.observation, "http://forum.example/f/pics")])
+    resp = predict(rounds, admin_page, f"click [{admin_page.ids[0]}]")
+    assert resp.observation == forum_page.observation  # byte for byte
+    assert (resp.url, resp.url_source) == ("http://forum.example/f/pics", "model")
+    assert resp.usage.calls == 1 and resp.usage.completion_tokens > 0
+    assert resp.prompt_version.startswith("v")
+
+
+def test_goto_takes_its_own_url_over_the_models(scripted, admin_page, forum_page):
+    rounds = scripted([wm_reply(forum_page.observation, "http://elsewhere.example/")])
+    resp = predict(rounds, admin_page, "goto [http://forum.example/forums]")
+    assert (resp.url, resp.url_source) == ("http://forum.example/forums", "goto")
+
+
+def test_go_back_returns_to_the_last_url_of_the_history(scripted, admin_page, forum_page):
+    rounds = scripted([wm_reply(forum_page.observation, "http://elsewhere.example/")])
+    resp = predict(rounds, admin_page, "go_back", url_history=["http://a.example/1", "http://a.example/2"])
+    assert (resp.url, resp.url_source) == ("http://a.example/2", "history")
+
+
+def test_without_a_stated_url_the_key_is_derived_from_url_and_action(scripted, admin_page, forum_page):
+    action = f"click [{admin_page.ids[0]}]"
+    rounds = scripted(*[[wm_reply(forum_page.observation)]] * 4)
+    first = predict(rounds, admin_page, action)
+    again = predict(rounds, admin_page, action)
+    other_action = predict(rounds, admin_page, f"click [{admin_page.ids[1]}]")
+    back_without_history = predict(rounds, admin_page, "go_back")
+
+    digest = hashlib.sha256(f"{admin_page.url}\n{action}".encode()).hexdigest()[:8]
+    assert (first.url, first.url_source) == (f"{admin_page.url}#ws-{digest}", "derived")
+    assert again.url == first.url
+    assert other_action.url != first.url and other_action.url.startswith(f"{admin_page.url}#ws-")
+    assert back_without_history.url_source == "derived"
+
+
+def test_derived_urls_chain_through_earlier_derived_urls(admin_page):
+    from common.actions import parse_action
+
+    click = parse_action(f"click [{admin_page.ids[0]}]")
+    once = derived_url(admin_page.url, click)
+    twice = derived_url(once, click)
+    assert twice != once  # the path that led here is part of the key
+    assert twice.startswith(f"{admin_page.url}#ws-") and twice.count("#") == 1
+
+
+def test_malformed_pages_are_retried_with_new_seeds(scripted, admin_page, forum_page):
+    observed: list[str] = []
+    rounds = scripted(
+        ["I think the page will show the forum."],  # no page at all
+        ["In summary, the next web page observation is ```Tab 0 (current): Projects```"],  # header, no tree
+        [wm_reply(forum_page.observation, forum_page.url)],
+    )
+    resp = predict(rounds, admin_page, f"click [{admin_page.ids[0]}]", seed=11, observed=observed)
+    assert resp.observation == forum_page.observation
+    assert [call["seed"] for call in rounds.calls] == [11, attempt_seed(11, 1), attempt_seed(11, 2)]
+    assert observed == ["malformed_page", "malformed_page"]
+    assert resp.usage.calls == 3
+
+
+def test_gives_up_after_the_bounded_retries_with_the_last_problem(scripted, admin_page):
+    rounds = scripted(["no page here"], ["In summary, the next web page observation is ```just words```"])
+    with pytest.raises(RoleError, match="2 attempts") as caught:
+        predict(rounds, admin_page, f"click [{admin_page.ids[0]}]", retries=1)
+    assert "no elements" in str(caught.value)
+    assert caught.value.usage.calls == 2
+    assert len(rounds.calls) == 2
+
+
+@pytest.mark.parametrize(
+    ("action", "message"),
+    [
+        ("clik [12]", "unknown action 'clik'"),
+        ("click [abc]", "invalid click action"),
+        ("scroll [left]", "scroll"),
+    ],
+)
+def test_an_action_that_does_not_parse_is_the_callers_error(scripted, admin_page, action, message):
+    rounds = scripted()
+    with pytest.raises(RoleInputError, match=message):
+        predict(rounds, admin_page, action)
+    assert rounds.calls == []
+
+
+def test_an_action_on_an_element_not_on_the_page_is_the_callers_error(scripted, admin_page):
+    rounds = scripted()
+    with pytest.raises(RoleInputError, match=f"\\[{admin_page.missing_id}\\]"):
+        predict(rounds, admin_page, f"click [{admin_page.missing_id}]")
+    assert rounds.calls == []
+
+
+def test_a_request_page_that_is_no_tree_is_the_callers_error(scripted):
+    rounds = scripted()
+    role = WorldModel(rounds.backend, WorldModelSettings())
+    with pytest.raises(RoleInputError, match="observation"):
+        asyncio.run(role.predict(WorldModelRequest(observation="<html>not a tree</html>", action="go_back")))
+    assert rounds.calls == []
