@@ -87,6 +87,7 @@ class SearchSettings(BaseModel):
     node_batch_size: int = 16
     cache_scope: Literal["job", "shared"] = "job"
     cache_ttl_s: int = 7 * 24 * 3600
+    cache_namespace: str = "websynth"  # prefix of the page cache's Redis keys
     # longer than the longest job: a message whose worker died is redelivered after this
     visibility_timeout_s: int = 12 * 3600
     queue: str = "websynth.search"  # the Celery queue jobs are sent to and workers consume
