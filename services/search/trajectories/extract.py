@@ -1,0 +1,242 @@
+"""Valuable and rollback trajectories (paper section 3.3) from a (pruned) search tree.
+
+Valuable: a DFS finds the nodes whose value reaches ``trajectory_threshold`` and that have no
+such node below them (the deepest valuable point of each branch); each is traced back to the
+root, and every step of that path is one training sample.
+
+Rollback: for each step C of a valuable path, with parent P, every *failed* sibling S of C gives
+the trajectory root..P -> S -> (reflection, ``go_back``) -> P -> C -> ... -> target. Its training
+samples start at S: the go_back turn (written from an LLM reflection), then the valuable steps
+from P on, each with the detour in its history. The prefix root..P is the valuable trajectory's
+and is not repeated.
+
+A sibling S is failed when the search has evidence against it: it was scored (a failed model
+call says nothing about the action), it is not a ``stop`` (there is no going back from stopping),
+it leads to no valuable node, and either its value is below ``failure_threshold`` or it is a dead
+end (max depth, or unexpandable) whose value stays below ``trajectory_threshold``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import itertools
+from dataclasses import dataclass, field
+from typing import Literal, Protocol, runtime_checkable
+
+from common.actions import ActionType
+from common.schemas import HistoryStep, ReflectionRequest, ReflectionResponse, Usage
+from services.search.mcts.tree import Node, TerminalReason, Tree
+from services.search.trajectories.compare import Comparer
+from services.search.trajectories.prune import PruneResult, prune
+
+GO_BACK = ActionType.GO_BACK.value
+
+
+@runtime_checkable
+class Reflector(Protocol):
+    """Writes the rollback reflection; the runner passes ``RewardClient.reflect``'s owner."""
+
+    async def reflect(self, req: ReflectionRequest) -> ReflectionResponse: ...
+
+
+@dataclass(frozen=True)
+class ExtractionConfig:
+    trajectory_threshold: float = 0.7  # SearchSettings.trajectory_threshold
+    failure_threshold: float = 0.5  # a scored sibling below this is a failure
+    concurrency: int = 8  # reflections in flight at once
+    seed: int = 0  # reflection i of a job gets seed + the failed node's id
+
+
+@dataclass
+class TrajectoryStep:
+    """One training sample: the agent on ``node_id``'s page, with this history, should do this."""
+
+    node_id: int
+    observation: str
+    url: str
+    history: list[HistoryStep]
+    reasoning: str
+    action: str
+
+
+@dataclass
+class Trajectory:
+    kind: Literal["valuable", "rollback"]
+    node_path: list[int]  # rollback: root..P, S, P, C, ..., target (P appears twice)
+    steps: list[TrajectoryStep]
+    value: float  # the target's value
+    failed_node: int | None = None
+    reflection: str | None = None
+
+
+@dataclass
+class ExtractionResult:
+    pruned: PruneResult
+    valuable: list[Trajectory]
+    rollback: list[Trajectory]
+    errors: list[str] = field(default_factory=list)
+    usage: Usage = field(default_factory=Usage)
+
+    @property
+    def trajectories(self) -> list[Trajectory]:
+        return [*self.valuable, *self.rollback]
+
+
+def _step(tree: Tree, parent: Node, child: Node, history: list[HistoryStep]) -> TrajectoryStep:
+    return TrajectoryStep(
+        parent.id, parent.observation, parent.url, history, child.reasoning, child.action or ""
+    )
+
+
+def valuable_targets(tree: Tree, threshold: float) -> list[Node]:
+    """Deepest nodes at or above ``threshold`` on each branch, in DFS (pre-)order."""
+    targets: list[Node] = []
+
+    def visit(node: Node) -> bool:
+        below = False
+        for child in tree.children(node.id):
+            if not child.failed:
+                below = visit(child) or below
+        if below:
+            return True
+        if node.parent_id is not None and node.value >= threshold:
+            targets.append(node)
+            return True
+        return False
+
+    visit(tree.root)
+    order = {n.id: i for i, n in enumerate(_preorder(tree))}
+    return sorted(targets, key=lambda n: order[n.id])
+
+
+def _preorder(tree: Tree) -> list[Node]:
+    out, stack = [], [tree.root]
+    while stack:
+        node = stack.pop()
+        out.append(node)
+        stack.extend(reversed(tree.children(node.id)))
+    return out
+
+
+def valuable_trajectories(tree: Tree, threshold: float) -> list[Trajectory]:
+    out = []
+    for target in valuable_targets(tree, threshold):
+        path = tree.path(target.id)
+        steps = [_step(p, c, tree.history(p.id)) for p, c in itertools.pairwise(path)]
+        out.append(Trajectory("valuable", [n.id for n in path], steps, target.value))
+    return out
+
+
+def is_failed(node: Node, config: ExtractionConfig) -> bool:
+    """Whether ``node`` is a failed sibling (see the module docstring)."""
+    if node.failed or node.reward_value is None or not node.observation:
+        return False
+    if node.terminal_reason in (TerminalReason.STOP, TerminalReason.GOAL):
+        return False
+    if node.value < config.failure_threshold:
+        return True
+    dead_end = node.terminal_reason == TerminalReason.MAX_DEPTH or node.unexpandable_reason is not None
+    return dead_end and node.value < config.trajectory_threshold
+
+
+def reflection_request(tree: Tree, failed: Node, config: ExtractionConfig) -> ReflectionRequest:
+    parent = tree[failed.parent_id]  # type: ignore[index]
+    return ReflectionRequest(
+        objective=tree.objective,
+        trajectory=tree.history(parent.id),
+        parent_observation=parent.observation,
+        parent_url=parent.url,
+        failed_action=failed.action or "",
+        failed_reasoning=failed.reasoning,
+        failed_observation=failed.observation,
+        failed_url=failed.url,
+        seed=config.seed + failed.id,
+    )
+
+
+def rollback_pairs(tree: Tree, valuable: list[Trajectory], config: ExtractionConfig):
+    """(S, trajectory, index of C in its path) for each distinct (S, C), first trajectory first."""
+    on_paths = {nid for t in valuable for nid in t.node_path}
+    seen: set[tuple[int, int]] = set()
+    pairs: list[tuple[Node, Trajectory, int]] = []
+    for traj in valuable:
+        for i in range(1, len(traj.node_path)):
+            parent, correct = traj.node_path[i - 1], traj.node_path[i]
+            for sibling in tree.children(parent):
+                if sibling.id == correct or sibling.id in on_paths or not is_failed(sibling, config):
+                    continue
+                if (sibling.id, correct) not in seen:
+                    seen.add((sibling.id, correct))
+                    pairs.append((sibling, traj, i))
+    return pairs
+
+
+def rollback_trajectory(tree: Tree, failed: Node, traj: Trajectory, i: int, reflection: str) -> Trajectory:
+    """root..P -> S -> go_back -> P -> C -> ... -> target, training samples from S on."""
+    path = [tree[n] for n in traj.node_path]
+    parent = path[i - 1]
+    before = tree.history(parent.id)
+    to_failed = HistoryStep(
+        observation=parent.observation, url=parent.url, reasoning=failed.reasoning, action=failed.action or ""
+    )
+    back = HistoryStep(observation=failed.observation, url=failed.url, reasoning=reflection, action=GO_BACK)
+    steps = [
+        TrajectoryStep(failed.id, failed.observation, failed.url, [*before, to_failed], reflection, GO_BACK)
+    ]
+    detour = [*before, to_failed, back]
+    for j in range(i, len(path)):
+        since_parent = tree.history(path[j - 1].id)[len(before) :]
+        steps.append(_step(path[j - 1], path[j], [*detour, *since_parent]))
+    node_path = [*traj.node_path[:i], failed.id, parent.id, *traj.node_path[i:]]
+    return Trajectory("rollback", node_path, steps, traj.value, failed_node=failed.id, reflection=reflection)
+
+
+async def rollback_trajectories(
+    tree: Tree, valuable: list[Trajectory], reflector: Reflector, config: ExtractionConfig
+) -> tuple[list[Trajectory], list[str], Usage]:
+    """One reflection per failed sibling (shared by every C it stands beside), then the samples."""
+    pairs = rollback_pairs(tree, valuable, config)
+    failed_ids = list(dict.fromkeys(s.id for s, _, _ in pairs))
+    gate = asyncio.Semaphore(max(1, config.concurrency))
+
+    async def reflect(node_id: int) -> ReflectionResponse | Exception:
+        async with gate:
+            try:
+                return await reflector.reflect(reflection_request(tree, tree[node_id], config))
+            except Exception as exc:
+                return exc
+
+    answers = dict(zip(failed_ids, await asyncio.gather(*(reflect(n) for n in failed_ids)), strict=True))
+    errors: list[str] = []
+    usage = Usage()
+    for node_id, answer in answers.items():
+        if isinstance(answer, Exception):
+            errors.append(f"reflection for node {node_id} failed: {type(answer).__name__}: {answer}")
+            usage = usage + (getattr(answer, "usage", None) or Usage())
+        else:
+            usage = usage + answer.usage
+    out = []
+    for failed, traj, i in pairs:
+        answer = answers[failed.id]
+        if isinstance(answer, ReflectionResponse):
+            out.append(rollback_trajectory(tree, failed, traj, i, answer.reflection))
+    return out, errors, usage
+
+
+async def extract(
+    tree: Tree,
+    config: ExtractionConfig | None = None,
+    reflector: Reflector | None = None,
+    comparer: Comparer | None = None,
+) -> ExtractionResult:
+    """Prune, then valuable trajectories, then (with a reflector) rollback trajectories."""
+    config = config or ExtractionConfig()
+    pruned = await prune(tree, comparer)
+    valuable = valuable_trajectories(pruned.tree, config.trajectory_threshold)
+    result = ExtractionResult(pruned=pruned, valuable=valuable, rollback=[])
+    if reflector is None:
+        return result
+    result.rollback, result.errors, result.usage = await rollback_trajectories(
+        pruned.tree, valuable, reflector, config
+    )
+    return result
