@@ -291,8 +291,8 @@ def compress_around(obs: Observation | str, element_id: str | int, size: int) ->
 @dataclass
 class ObservationDiff:
     """``added`` (elements of the later page), ``removed`` (of the earlier page), ``changed``
-    ((before, after) pairs: the same element in the same place with a new name or new
-    properties) and ``unchanged`` (matched pairs whose content is identical; ids may differ)."""
+    ((before, after) pairs: the same element with a new name, new properties or a new depth)
+    and ``unchanged`` (matched pairs whose content and depth are identical; ids may differ)."""
 
     added: list[Element]
     removed: list[Element]
@@ -304,18 +304,22 @@ class ObservationDiff:
         return bool(self.added or self.removed or self.changed or self.tabs_changed)
 
     def to_text(self) -> str:
-        """One line per change (``+``, ``-``, ``~ before -> after``), in page order."""
+        """One line per change (``+``, ``-``, ``~ before -> after``), each group in page order."""
         out = [f"+ {e.description}" for e in self.added]
         out += [f"- {e.description}" for e in self.removed]
-        out += [f"~ {a.description} -> {b.description}" for a, b in self.changed]
+        for a, b in self.changed:
+            moved = f" (depth {a.depth} -> {b.depth})" if a.depth != b.depth else ""
+            out.append(f"~ {a.description} -> {b.description}{moved}")
         return "\n".join(out)
 
 
-# Matching tiers, strictest first. Tier 0 (the whole key) finds unchanged elements; tier 1 pairs
-# an element whose properties changed (focused, expanded, selected), tier 2 one whose name
-# changed (a counter, a cell value). Depth and role always have to agree, ids never take part.
+# Matching tiers, strictest first. Tier 0 (the whole key) finds unchanged elements; tier 1 an
+# element that moved to another depth (a wrapper appeared or went), tier 2 one whose properties
+# changed (focused, expanded, selected), tier 3 one whose name changed (a counter, a cell value).
+# Role always has to agree and, beyond tier 1, depth too; ids never take part.
 _TIERS: tuple[Callable[[Element], tuple], ...] = (
     lambda e: e.key,
+    lambda e: e.key[1:],
     lambda e: (e.depth, e.role, e.name),
     lambda e: (e.depth, e.role, tuple(e.properties)),
 )
@@ -342,8 +346,10 @@ def diff_observations(before: Observation | str, after: Observation | str) -> Ob
     Ids are CDP node ids that are reassigned on navigation, so matching on them (as WMA's released
     TaO code does) calls every element of a re-rendered page "updated". Here the two pages are
     aligned as sequences of (depth, role, name, properties) keys with difflib's matcher; the
-    unaligned stretches are aligned again on (depth, role, name) and then (depth, role,
-    properties) to find elements that changed in place; what is left is added or removed.
+    unaligned stretches are aligned again on (role, name, properties), then (depth, role, name),
+    then (depth, role, properties) to find elements that moved or changed in place; what is left
+    is added or removed. An element whose name and properties both changed counts as removed and
+    added.
     """
     before, after = _as_observation(before), _as_observation(after)
     diff = ObservationDiff([], [], [], [], tabs_changed=before.tabs != after.tabs)
@@ -359,13 +365,17 @@ def diff_observations(before: Observation | str, after: Observation | str) -> Ob
 
 # --- truncation ---------------------------------------------------------------------------------
 
-CHARS_PER_TOKEN = 4
+# Accessibility trees tokenize far denser than prose (ids, tabs, quotes, \ue6xx escape text):
+# SmolLM2's tokenizer gives 2.16 to 2.79 characters per token (median 2.47) on the 94 fixture
+# pages. 2 is below all of them, so the default estimate errs towards fewer lines, never past
+# the budget, on pages like these.
+CHARS_PER_TOKEN = 2
 
 
 def estimate_tokens(text: str) -> int:
-    """Default token count when no tokenizer is given: ceil(characters / 4), the usual rule of
-    thumb for English BPE vocabularies. Accessibility trees (ids, escapes, tabs) tokenize denser
-    than prose, so pass a real tokenizer's ``len(encode(text))`` when the budget is tight."""
+    """Default token count when no tokenizer is given: ceil(characters / CHARS_PER_TOKEN), a
+    deliberate overestimate for WebArena pages. Pass a real tokenizer's ``len(encode(text))``
+    as ``count_tokens`` when the exact budget matters."""
     return math.ceil(len(text) / CHARS_PER_TOKEN)
 
 
