@@ -1,0 +1,386 @@
+"""A headless Chromium tab set that speaks WebArena: observations in its text format, its actions.
+
+``observe()`` fetches ``Accessibility.getFullAXTree`` over CDP and renders it with
+:mod:`browser_env.axtree` (WebArena's processor, line by line), then parses the text with the
+domain core so callers get an :class:`~common.observation.Observation` whose ``render()`` is the
+text. ``step()`` runs one :class:`~common.actions.Action` the way WebArena's ``execute_action`` does,
+with one deliberate difference: WebArena clicks the centre of the box measured when the page was
+observed, so an element below the fold is clicked off screen and the click misses; we scroll the
+element into view first (``DOM.scrollIntoViewIfNeeded``) and click the centre of its box measured
+then (``DOM.getContentQuads``), as the issue asks. Any failure of an action comes back as a
+:class:`StepResult` with ``ok=False`` and a message, never as an exception.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from playwright.sync_api import Browser, BrowserContext, CDPSession, Page, Request, Route
+from playwright.sync_api import Error as PlaywrightError
+
+from browser_env.allowlist import Allowlist
+from browser_env.axtree import NodeInfo, render_observation
+from common.actions import Action, ActionParseError, ActionType, parse_action
+from common.observation import Observation, parse_observation
+
+# Set by a script in every document: a renderer-initiated navigation fires beforeunload in the old
+# document before the request leaves, so reading the flag right after an action is race-free.
+_NAV_FLAG_SCRIPT = "addEventListener('beforeunload', () => { window.__websynthLeaving = true; });"
+_READ_NAV_FLAG = "() => new Promise(r => setTimeout(() => r(window.__websynthLeaving === true), 0))"
+_NO_REQUEST_GRACE_S = 2.0
+_SCROLL_JS = {
+    "up": "(document.scrollingElement || document.body).scrollTop = "
+    "(document.scrollingElement || document.body).scrollTop - window.innerHeight;",
+    "down": "(document.scrollingElement || document.body).scrollTop = "
+    "(document.scrollingElement || document.body).scrollTop + window.innerHeight;",
+}
+# Names for keys that WebArena passes through unchanged and Playwright does not know.
+_KEY_ALIASES = {
+    "ctrl": "Control",
+    "control": "Control",
+    "cmd": "Meta",
+    "alt": "Alt",
+    "shift": "Shift",
+    "space": "Space",
+    "esc": "Escape",
+    "arrowleft": "ArrowLeft",
+}
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """How the environment's browser context is set up; the defaults are WebArena's."""
+
+    allowed_hosts: tuple[str, ...] = ("127.0.0.1", "localhost")
+    viewport_width: int = 1280
+    viewport_height: int = 720
+    action_timeout_ms: int = 10_000
+    navigation_timeout_ms: int = 30_000
+    screenshots: bool = False  # attach a PNG to every observation
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """One observation: WebArena's text, its parsed form, the URL, an optional PNG screenshot."""
+
+    text: str
+    observation: Observation = field(repr=False)
+    url: str
+    screenshot: bytes | None = field(default=None, repr=False)
+    nodes: dict[str, NodeInfo] = field(default_factory=dict, repr=False)  # printed id -> DOM node
+
+
+@dataclass(frozen=True)
+class RefusedRequest:
+    """A request the allowlist stopped."""
+
+    url: str
+    reason: str
+    navigation: bool  # a main-frame navigation rather than a sub-resource
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """What one action did. ``ok=False`` carries the reason in ``error``; the page is still observed."""
+
+    action: Action | None
+    ok: bool
+    error: str | None
+    snapshot: Snapshot
+    done: bool = False  # the action was ``stop``
+    answer: str | None = None  # the ``stop`` answer
+    refused: tuple[RefusedRequest, ...] = ()
+    duration_s: float = 0.0
+
+
+class ActionError(Exception):
+    """An action that cannot run on this page; its message goes into ``StepResult.error``."""
+
+
+class BrowserEnv:
+    """One browser context (a fresh one per :meth:`reset`) with WebArena's observation and actions.
+
+    Uses Playwright's sync API; call it from one thread.
+    """
+
+    def __init__(self, browser: Browser, config: EnvConfig | None = None) -> None:
+        self.browser = browser
+        self.config = config or EnvConfig()
+        self.allowlist = Allowlist.of(self.config.allowed_hosts)
+        self.refused: list[RefusedRequest] = []  # every refusal since the last reset
+        self._context: BrowserContext | None = None
+        self._page: Page | None = None
+        self._cdp: dict[Page, CDPSession] = {}
+        self._last: Snapshot | None = None
+        self._refused_navigations: set[Request] = set()
+
+    # ------------------------------------------------------------------ lifecycle
+    def reset(self, url: str | None = None) -> Snapshot:
+        """Close everything, open a fresh context (no cookies or storage) and one tab at ``url``."""
+        self.close()
+        self.refused = []
+        context = self.browser.new_context(
+            viewport={"width": self.config.viewport_width, "height": self.config.viewport_height},
+            device_scale_factor=1,
+            service_workers="block",  # so the route below sees every request
+            accept_downloads=False,
+        )
+        context.set_default_timeout(self.config.action_timeout_ms)
+        context.set_default_navigation_timeout(self.config.navigation_timeout_ms)
+        context.add_init_script(_NAV_FLAG_SCRIPT)
+        context.route("**/*", self._guard)
+        self._context = context
+        self._page = context.new_page()
+        if url is not None:
+            reason = self.allowlist.reason_refused(url)
+            if reason is not None:
+                self.refused.append(RefusedRequest(url, reason, navigation=True))
+                raise ValueError(f"start url {url} refused: {reason}")
+            self._page.goto(url)
+        return self.observe()
+
+    def close(self) -> None:
+        if self._context is not None:
+            with contextlib.suppress(PlaywrightError):
+                self._context.close()
+        self._context, self._page, self._last = None, None, None
+        self._cdp = {}
+
+    @property
+    def page(self) -> Page:
+        if self._page is None:
+            raise RuntimeError("the environment has no page: call reset() first")
+        return self._page
+
+    @property
+    def context(self) -> BrowserContext:
+        if self._context is None:
+            raise RuntimeError("the environment has no context: call reset() first")
+        return self._context
+
+    @property
+    def last_snapshot(self) -> Snapshot | None:
+        return self._last
+
+    # ------------------------------------------------------------------ observation
+    def observe(self, screenshot: bool | None = None) -> Snapshot:
+        """The current tab as WebArena renders it, with the tab header of all open tabs."""
+        page = self.page
+        nodes = self._session(page).send("Accessibility.getFullAXTree", {})["nodes"]
+        pages = self.context.pages
+        try:
+            titles: list[str] | None = [p.title() for p in pages]
+        except PlaywrightError:
+            titles = None
+        current = pages.index(page) if page in pages else 0
+        text, infos = render_observation(nodes, titles, current, n_tabs=len(pages))
+        want_png = self.config.screenshots if screenshot is None else screenshot
+        png = page.screenshot(type="png") if want_png else None
+        snap = Snapshot(
+            text=text, observation=parse_observation(text), url=page.url, screenshot=png, nodes=infos
+        )
+        self._last = snap
+        return snap
+
+    # ------------------------------------------------------------------ actions
+    def step(self, action: Action | str) -> StepResult:
+        """Run one action and observe the result; a failure is reported in the result, not raised."""
+        started = time.perf_counter()
+        n_refused = len(self.refused)
+        parsed: Action | None = None
+        error: str | None = None
+        try:
+            parsed = action if isinstance(action, Action) else parse_action(action)
+            if parsed.type is not ActionType.STOP:
+                self._execute(parsed)
+        except ActionParseError as exc:
+            error = f"cannot parse action: {exc}"
+        except ActionError as exc:
+            error = str(exc)
+        except PlaywrightError as exc:
+            error = f"{parsed.type.value if parsed else 'action'} failed: {_first_line(exc)}"
+        new_refusals = tuple(self.refused[n_refused:])
+        if error is None and any(r.navigation for r in new_refusals):
+            refused = next(r for r in new_refusals if r.navigation)
+            error = f"navigation to {refused.url} refused: {refused.reason}"
+        snapshot = self._observe_after_action()
+        return StepResult(
+            action=parsed,
+            ok=error is None,
+            error=error,
+            snapshot=snapshot,
+            done=parsed is not None and parsed.is_stop,
+            answer=parsed.text if parsed is not None and parsed.is_stop else None,
+            refused=new_refusals,
+            duration_s=time.perf_counter() - started,
+        )
+
+    def _observe_after_action(self) -> Snapshot:
+        try:
+            return self.observe()
+        except PlaywrightError:
+            # A document replaced while we read it: wait for the new one and read again.
+            self.page.wait_for_load_state("load")
+            return self.observe()
+
+    def _execute(self, action: Action) -> None:
+        kind = action.type
+        page = self.page
+        if kind in (ActionType.CLICK, ActionType.HOVER, ActionType.TYPE):
+            x, y = self._element_centre(action.element_id or "")
+            if kind is ActionType.HOVER:
+                self._with_navigation(lambda: page.mouse.move(x, y))
+                return
+
+            def click_and_type() -> None:
+                page.mouse.click(x, y)
+                if kind is ActionType.TYPE:
+                    page.keyboard.type(action.text or "")
+                    if action.press_enter:
+                        page.keyboard.press("Enter")
+
+            self._with_navigation(click_and_type)
+        elif kind is ActionType.PRESS:
+            keys = _playwright_keys(action.text or "")
+            self._with_navigation(lambda: page.keyboard.press(keys))
+        elif kind is ActionType.SCROLL:
+            page.evaluate(_SCROLL_JS[action.direction or "down"])
+        elif kind is ActionType.GOTO:
+            url = action.text or ""
+            reason = self.allowlist.reason_refused(url)
+            if reason is not None:
+                self.refused.append(RefusedRequest(url, reason, navigation=True))
+                raise ActionError(f"navigation to {url} refused: {reason}")
+            page.goto(url)
+        elif kind is ActionType.GO_BACK:
+            page.go_back()
+        elif kind is ActionType.GO_FORWARD:
+            page.go_forward()
+        elif kind is ActionType.NEW_TAB:
+            self._page = self.context.new_page()
+        elif kind is ActionType.TAB_FOCUS:
+            pages = self.context.pages
+            index = action.tab_index if action.tab_index is not None else -1
+            if not 0 <= index < len(pages):
+                raise ActionError(f"tab_focus [{index}]: there is no tab {index} ({len(pages)} open)")
+            self._page = pages[index]
+            self._page.bring_to_front()
+        elif kind is ActionType.CLOSE_TAB:
+            self._cdp.pop(page, None)
+            page.close()
+            pages = self.context.pages
+            self._page = pages[-1] if pages else self.context.new_page()
+            self._page.bring_to_front()
+
+    def _element_centre(self, element_id: str) -> tuple[float, float]:
+        """Scroll the element into view and return the centre of its first on-screen box."""
+        snap = self._last or self.observe()
+        if element_id not in snap.observation:
+            raise ActionError(
+                f"element [{element_id}] is not in the current observation; choose an id from the page"
+            )
+        info = snap.nodes.get(element_id)
+        if info is None:
+            raise ActionError(f"element [{element_id}] has no DOM node to act on")
+        cdp = self._session(self.page)
+        try:
+            cdp.send("DOM.scrollIntoViewIfNeeded", {"backendNodeId": info.backend_id})
+            quads = cdp.send("DOM.getContentQuads", {"backendNodeId": info.backend_id})["quads"]
+        except PlaywrightError as exc:
+            detail = _first_line(exc)
+            if "No node with given id" in detail or "Could not find node" in detail:
+                raise ActionError(f"element [{element_id}] ({info.text}) is no longer on the page") from None
+            raise ActionError(f"element [{element_id}] ({info.text}) cannot be acted on: {detail}") from None
+        for quad in quads:
+            xs, ys = quad[0::2], quad[1::2]
+            if max(xs) - min(xs) > 0 and max(ys) - min(ys) > 0:
+                return sum(xs) / 4, sum(ys) / 4
+        raise ActionError(f"element [{element_id}] ({info.text}) is not visible (it has no on-screen box)")
+
+    def _with_navigation(self, act: Callable[[], None]) -> None:
+        """Run an input action, then wait for a navigation it started to commit and load.
+
+        Playwright's mouse and keyboard calls return as soon as the input is dispatched, before a
+        link's navigation commits; observing then would read the old page or a half-built one.
+        """
+        page = self.page
+        requested: list[Request] = []
+        failed: list[Request] = []
+        committed: list[bool] = []
+
+        def on_request(req: Request) -> None:
+            if req.is_navigation_request() and req.frame == page.main_frame:
+                requested.append(req)
+
+        def on_failed(req: Request) -> None:
+            if req in requested:
+                failed.append(req)
+
+        def on_navigated(frame: object) -> None:
+            if frame == page.main_frame:
+                committed.append(True)
+
+        page.on("request", on_request)
+        page.on("requestfailed", on_failed)
+        page.on("framenavigated", on_navigated)
+        try:
+            act()
+            try:
+                leaving = bool(page.evaluate(_READ_NAV_FLAG))
+            except PlaywrightError:
+                leaving = True  # the document went away under us: a navigation committed
+            if not (leaving or requested or committed):
+                return
+            waited_from = time.monotonic()
+            deadline = waited_from + self.config.navigation_timeout_ms / 1000
+            while not committed and time.monotonic() < deadline:
+                if requested and (requested[-1] in failed or requested[-1] in self._refused_navigations):
+                    return  # the navigation failed or was refused: the page stays as it was
+                if not requested and time.monotonic() - waited_from > _NO_REQUEST_GRACE_S:
+                    return  # beforeunload fired but no request followed: the page cancelled it
+                page.wait_for_timeout(10)
+            page.wait_for_load_state("load")
+        finally:
+            page.remove_listener("request", on_request)
+            page.remove_listener("requestfailed", on_failed)
+            page.remove_listener("framenavigated", on_navigated)
+
+    # ------------------------------------------------------------------ plumbing
+    def _session(self, page: Page) -> CDPSession:
+        session = self._cdp.get(page)
+        if session is None:
+            session = self.context.new_cdp_session(page)
+            self._cdp[page] = session
+        return session
+
+    def _guard(self, route: Route, request: Request) -> None:
+        """Let allowed requests through; refuse and record the rest.
+
+        A refused sub-resource is aborted. A refused main-frame navigation is answered with an
+        empty ``204 No Content``, which browsers treat as "stay on the current page": aborting it
+        instead would replace the page with Chromium's error page.
+        """
+        reason = self.allowlist.reason_refused(request.url)
+        if reason is None:
+            route.continue_()
+            return
+        is_nav = request.is_navigation_request() and request.frame.parent_frame is None
+        self.refused.append(RefusedRequest(request.url, reason, navigation=is_nav))
+        if is_nav:
+            self._refused_navigations.add(request)
+            route.fulfill(status=204, body="")
+        else:
+            route.abort("blockedbyclient")
+
+
+def _playwright_keys(key_comb: str) -> str:
+    """WebArena's mapped key combo in Playwright's names; ``Meta`` is ``Control`` off macOS."""
+    keys = [_KEY_ALIASES.get(k.lower(), k) for k in key_comb.split("+")]
+    return "+".join("Control" if k == "Meta" else k for k in keys)
+
+
+def _first_line(exc: BaseException) -> str:
+    return str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
