@@ -156,7 +156,8 @@ def parse_line(line: str) -> Element | None:
 class Observation:
     """A parsed page. ``lines`` holds the tree in order: Elements, and raw strings for lines
     outside the element grammar. ``tabs`` is the header text ("" when the page has none) and
-    ``separator`` what stood between it and the tree (normally ``"\\n\\n"``)."""
+    ``separator`` what stood between it and the tree (normally ``"\\n\\n"``). Building one links
+    the given Elements' ``parent``/``children`` to this tree, so Elements are not shared."""
 
     def __init__(self, tabs: str, separator: str, lines: Sequence[Element | str]) -> None:
         self.tabs = tabs
