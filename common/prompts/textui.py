@@ -59,7 +59,7 @@ def _interaction(before: str, action: str) -> str:
     if element is None:
         return canonical
     return STATE_TRANSITION.part(
-        "element", action=canonical, element_id=element.id, role=element.role, name=element.text
+        "element", action=canonical, element_id=element.id, role=element.role, name=element.name
     )
 
 

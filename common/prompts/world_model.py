@@ -108,7 +108,9 @@ def extract_predicted_page(reply: str) -> str:
 
 
 def _clean_url(value: str, base_url: str | None) -> str | None:
-    value = value.strip().strip("*_`'\"<>[]()").rstrip(".,;").strip()
+    previous = None
+    while value != previous:  # markup and punctuation may nest: **`<url>`**.
+        previous, value = value, value.strip().strip("*_`'\"<>[]()").rstrip(".,;")
     if not value:
         return None
     if base_url and value.startswith("/"):
