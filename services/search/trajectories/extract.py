@@ -82,7 +82,7 @@ class ExtractionResult:
         return [*self.valuable, *self.rollback]
 
 
-def _step(tree: Tree, parent: Node, child: Node, history: list[HistoryStep]) -> TrajectoryStep:
+def _step(parent: Node, child: Node, history: list[HistoryStep]) -> TrajectoryStep:
     return TrajectoryStep(
         parent.id, parent.observation, parent.url, history, child.reasoning, child.action or ""
     )
