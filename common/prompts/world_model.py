@@ -44,12 +44,12 @@ def world_model_messages(observation: str, url: str, action: str, objective: str
     )
 
 
-def _fenced_after(text: str, start: int) -> tuple[str, int] | None:
+def _fenced_after(text: str, start: int, finished: bool) -> tuple[str, int] | None:
     """The body of the first fenced block at or after ``start`` and where the block ends.
 
     A bare word on the opening line is a language tag, not page text. A block the model stopped
-    with ``[END]`` instead of a closing fence still counts; one that simply runs out does not
-    (the reply was cut off and the page is incomplete).
+    with ``[END]`` instead of a closing fence still counts, and so does one that runs to the end
+    of a ``finished`` reply; in any other reply an unclosed block was cut off mid-page.
     """
     open_at = text.find(_FENCE, start)
     if open_at < 0:
@@ -61,6 +61,8 @@ def _fenced_after(text: str, start: int) -> tuple[str, int] | None:
     close_at = text.find(_FENCE, body_at)
     if close_at < 0:
         end_mark = text.rfind("[END]", body_at)
+        if end_mark < 0 and finished:
+            end_mark = len(text)
         if end_mark < 0:
             raise PageParseError("the page's ``` block is never closed: the reply was probably cut off")
         return text[body_at:end_mark], end_mark
@@ -79,10 +81,10 @@ def _split_page(body: str) -> tuple[str, str | None]:
     return page, url
 
 
-def _locate_page(reply: str) -> tuple[str, str | None, int]:
+def _locate_page(reply: str, finished: bool = False) -> tuple[str, str | None, int]:
     """The page body, a URL found inside it, and where in the reply the page begins."""
     for match in reversed(list(_PHRASE.finditer(reply))):
-        block = _fenced_after(reply, match.end())
+        block = _fenced_after(reply, match.end(), finished)
         if block is not None:
             page, url = _split_page(block[0])
             return page, url, match.start()
@@ -99,9 +101,14 @@ def _locate_page(reply: str) -> tuple[str, str | None, int]:
     )
 
 
-def extract_predicted_page(reply: str) -> str:
-    """The predicted accessibility-tree text; raises ``PageParseError`` with the reason if absent."""
-    page, _, _ = _locate_page(reply)
+def extract_predicted_page(reply: str, *, finished: bool = False) -> str:
+    """The predicted accessibility-tree text; raises ``PageParseError`` with the reason if absent.
+
+    ``finished``: the backend says the reply ended by itself or on a stop sequence (finish reason
+    ``stop``, e.g. ``stop=["[END]"]``), not at the token limit; a page whose fence was never
+    closed is then complete rather than cut off.
+    """
+    page, _, _ = _locate_page(reply, finished)
     if not page.strip():
         raise PageParseError("the predicted page is empty")
     return page

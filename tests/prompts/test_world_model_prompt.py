@@ -169,3 +169,11 @@ def test_a_path_is_resolved_against_the_current_url(transition, next_page) -> No
     reply = paper_reply(next_page, url_line="URL: /admin/sales/order/\n")
     assert extract_predicted_url(reply) is None
     assert extract_predicted_url(reply, base_url=transition["url"]) == NEXT_URL
+
+
+def test_an_unclosed_fence_is_complete_when_the_backend_says_the_reply_finished(next_page) -> None:
+    # e.g. generated with stop=["[END]"]: the reply ends where the model wrote [END]
+    reply = f"URL: {NEXT_URL}\nIn summary, the next web page observation is ```\n{next_page}\n"
+    assert extract_predicted_page(reply, finished=True) == next_page
+    with pytest.raises(PageParseError, match="cut off"):
+        extract_predicted_page(reply)
