@@ -1,0 +1,206 @@
+"""docker-compose.yml, read by a real compose parser (Debian's docker-compose ``config``).
+
+``config`` validates the file against the compose schema, interpolates ``.env`` and resolves
+profiles, anchors and ``env_file``; the assertions then check what a stack that runs for days
+needs: healthchecks on everything the search waits for, a scalable worker, the GPU reservation.
+"""
+
+from __future__ import annotations
+
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+import typer.main
+import yaml
+
+from cli.main import app
+from common.settings import Settings
+
+ROOT = Path(__file__).resolve().parents[2]
+APP_SERVICES = ("migrate", "search", "worker", "policy", "world-model", "reward", "local-llm")
+MODEL_SERVICES = ("policy", "world-model", "reward")
+
+
+def compose_binary() -> str:
+    found = shutil.which("docker-compose")
+    if found is None:
+        pytest.fail(
+            "docker-compose not found: install Debian's package (apt-get install -y docker-compose); "
+            "`./websynth test` does this on a fresh machine"
+        )
+    return found
+
+
+def run_config(project: Path, *args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [
+            compose_binary(),
+            "--project-directory",
+            str(project),
+            "-f",
+            str(project / "docker-compose.yml"),
+            *args,
+            "config",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+
+
+@pytest.fixture()
+def project(tmp_path: Path) -> Path:
+    """The compose file with .env.example as its .env, as a user sets it up."""
+    shutil.copy(ROOT / "docker-compose.yml", tmp_path / "docker-compose.yml")
+    shutil.copy(ROOT / ".env.example", tmp_path / ".env")
+    return tmp_path
+
+
+@pytest.fixture()
+def resolved(project: Path) -> dict:
+    done = run_config(project, "--profile", "gpu", "--profile", "cpu")
+    assert done.returncode == 0, done.stderr
+    return yaml.safe_load(done.stdout)
+
+
+@pytest.fixture(scope="module")
+def raw() -> dict:
+    return yaml.safe_load((ROOT / "docker-compose.yml").read_text())
+
+
+def test_the_parser_rejects_a_broken_file(project: Path) -> None:
+    """The parser is a real validator: the same file with one misspelt key fails."""
+    text = (project / "docker-compose.yml").read_text()
+    (project / "docker-compose.yml").write_text(text.replace("healthcheck:", "healthchek:", 1))
+    done = run_config(project)
+    assert done.returncode != 0
+    assert "healthchek" in done.stderr
+
+
+def test_every_service_the_search_needs_is_there_with_a_healthcheck(resolved: dict) -> None:
+    services = resolved["services"]
+    for name in ("postgres", "redis", "rabbitmq", "search", *MODEL_SERVICES, "vllm", "local-llm"):
+        assert name in services, name
+        assert services[name].get("healthcheck", {}).get("test"), f"{name} has no healthcheck"
+    assert "worker" in services and "migrate" in services
+
+
+def test_depends_on_waits_for_health_and_for_the_migration(resolved: dict) -> None:
+    services = resolved["services"]
+    for name, service in services.items():
+        for target, spec in service.get("depends_on", {}).items():
+            assert target in services, f"{name} depends on unknown {target}"
+            if spec["condition"] == "service_healthy":
+                assert services[target].get("healthcheck"), (
+                    f"{name} waits for {target}, which has no healthcheck"
+                )
+    for name in ("search", "worker"):
+        deps = services[name]["depends_on"]
+        assert deps["migrate"]["condition"] == "service_completed_successfully"
+        assert deps["postgres"]["condition"] == deps["rabbitmq"]["condition"] == "service_healthy"
+    assert services["migrate"]["depends_on"]["postgres"]["condition"] == "service_healthy"
+    assert services["migrate"]["restart"] == "no"
+    assert services["migrate"]["command"] == ["websynth", "db", "upgrade"]
+    for role in MODEL_SERVICES:
+        assert services["worker"]["depends_on"][role]["condition"] == "service_healthy"
+
+
+def test_the_worker_can_scale(resolved: dict) -> None:
+    worker = resolved["services"]["worker"]
+    assert "container_name" not in worker
+    assert "ports" not in worker
+    assert worker["command"] == ["websynth", "worker"]
+
+
+def test_the_gpu_profile_reserves_a_gpu_for_vllm_with_the_adapters(resolved: dict, raw: dict) -> None:
+    vllm = resolved["services"]["vllm"]
+    assert vllm["profiles"] == ["gpu"]
+    devices = vllm["deploy"]["resources"]["reservations"]["devices"]
+    assert any(d["driver"] == "nvidia" and "gpu" in d["capabilities"] for d in devices)
+    command = vllm["command"]
+    assert "--enable-lora" in command
+    modules = command.split("--lora-modules", 1)[1].split("--", 1)[0].split()
+    assert {m.split("=", 1)[0] for m in modules} == {"policy", "world_model", "reward"}
+    assert vllm.get("ipc") == "host"
+    # the profile-less stack runs no model server; the cpu profile swaps in the local one
+    assert "profiles" not in raw["services"]["policy"]
+    assert resolved["services"]["local-llm"]["profiles"] == ["cpu"]
+
+
+def test_both_model_servers_answer_as_llm_which_the_roles_call(resolved: dict) -> None:
+    services = resolved["services"]
+    for server in ("vllm", "local-llm"):
+        assert "llm" in services[server]["networks"]["default"]["aliases"]
+    for role, section in zip(MODEL_SERVICES, ("POLICY", "WORLD_MODEL", "REWARD"), strict=True):
+        env = services[role]["environment"]
+        assert env[f"WEBSYNTH_{section}__LLM__BASE_URL"] == "http://llm:8000/v1"
+        assert env[f"WEBSYNTH_{section}__URL"] == f"http://{role}:{env['SERVICE_PORT']}"
+        assert env[f"WEBSYNTH_{section}__PORT"] == env["SERVICE_PORT"]
+
+
+def test_every_setting_comes_from_the_env_file(raw: dict, resolved: dict) -> None:
+    for name in APP_SERVICES:
+        assert raw["services"][name].get("env_file", raw["x-app"]["env_file"]) == ".env"
+        assert resolved["services"][name]["environment"]["WEBSYNTH_DATABASE_URL"].startswith(
+            "postgresql+psycopg://"
+        )
+    compose_text = (ROOT / "docker-compose.yml").read_text()
+    example = (ROOT / ".env.example").read_text()
+    documented = set(re.findall(r"^([A-Z][A-Z0-9_]*)=", example, re.MULTILINE))
+    used = set(re.findall(r"\$\{([A-Z][A-Z0-9_]*)", compose_text))
+    assert used - documented == set(), "compose variables missing from .env.example"
+
+
+def _field_exists(model: type, path: list[str]) -> bool:
+    field = model.model_fields.get(path[0])
+    if field is None:
+        return False
+    if len(path) == 1:
+        return True
+    return hasattr(field.annotation, "model_fields") and _field_exists(field.annotation, path[1:])
+
+
+def test_every_websynth_variable_names_a_real_setting(project: Path) -> None:
+    """Settings ignore unknown variables, so a misspelt one would silently do nothing."""
+    names = re.findall(r"^WEBSYNTH_([A-Z0-9_]+)=", (project / ".env").read_text(), re.MULTILINE)
+    unknown = [n for n in names if not _field_exists(Settings, n.lower().split("__"))]
+    assert unknown == []
+    settings = Settings(_env_file=project / ".env")
+    assert settings.policy.llm.backend == "openai"
+    assert settings.world_model.client_url() == "http://world-model:8102"
+    assert settings.broker_url.startswith("amqp://")
+
+
+def test_every_command_the_stack_runs_is_a_websynth_command(resolved: dict) -> None:
+    cli = typer.main.get_command(app)
+    for name in APP_SERVICES:
+        command = resolved["services"][name]["command"]
+        assert command[0] == "websynth", name
+        group = cli
+        for word in command[1:]:
+            if word.startswith("-"):
+                break
+            assert hasattr(group, "commands") and word in group.commands, (
+                f"{name}: no `websynth {' '.join(command[1:])}`"
+            )
+            group = group.commands[word]
+
+
+def test_the_dockerfile_builds_the_project_as_a_non_root_user() -> None:
+    text = (ROOT / "Dockerfile").read_text()
+    instructions = [
+        line.split(None, 1) for line in text.splitlines() if line and not line.startswith(("#", " "))
+    ]
+    froms = [rest for word, rest in instructions if word == "FROM"]
+    assert froms[0].startswith("python:3.11-slim")
+    for word, rest in instructions:
+        if word == "COPY":
+            for source in rest.split()[:-1]:
+                assert (ROOT / source).exists(), f"Dockerfile copies {source}, which is not in the repository"
+    users = [rest.strip() for word, rest in instructions if word == "USER"]
+    assert users and users[-1] not in ("root", "0")
+    assert re.search(r"pip install (-e )?\.", text)
