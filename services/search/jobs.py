@@ -29,6 +29,7 @@ from services.search.schemas import (
     RoleCost,
     SearchOptions,
     TrajectoryList,
+    TrajectoryStepView,
     TrajectoryView,
     TreeNode,
     TreeView,
@@ -199,7 +200,10 @@ class JobService:
         task_id: str | None = None,
         min_value: float | None = None,
     ) -> Iterator[str]:
-        """SFT records as JSON Lines (``{"messages": [...]}``, what TRL and LLaMA-Factory read).
+        """SFT records as JSON Lines: one record per trajectory step, ``messages`` + metadata.
+
+        TRL's SFTTrainer reads the ``messages`` column as a conversational dataset; LLaMA-Factory
+        reads it with ``"formatting": "sharegpt"`` and openai-style tags.
 
         Checks the job first (so an unknown id is a 404, not an empty stream), then streams rows in
         chunks so an export of a whole cluster's output never sits in memory at once.
@@ -207,7 +211,7 @@ class JobService:
         if job_id is not None:
             with self.sessions() as session:
                 self._job(session, job_id)
-        query = select(Trajectory.messages).join(Job, Job.id == Trajectory.job_id)
+        query = select(Trajectory, Job.task_id).join(Job, Job.id == Trajectory.job_id)
         if job_id is not None:
             query = query.where(Trajectory.job_id == job_id)
         if kind:
@@ -218,12 +222,13 @@ class JobService:
             query = query.where(Job.task_id == task_id)
         if min_value is not None:
             query = query.where(Trajectory.value >= min_value)
-        query = query.order_by(Job.created_at, Job.id, Trajectory.ordinal).execution_options(yield_per=200)
+        query = query.order_by(Job.created_at, Job.id, Trajectory.ordinal).execution_options(yield_per=100)
 
         def stream() -> Iterator[str]:
             with self.sessions() as session:
-                for messages in session.scalars(query):
-                    yield json.dumps({"messages": messages}, ensure_ascii=False) + "\n"
+                for row, row_task_id in session.execute(query):
+                    for record in sft_records(row, row_task_id):
+                        yield json.dumps(record, ensure_ascii=False) + "\n"
 
         return stream()
 
@@ -351,5 +356,22 @@ def _trajectory(row: Trajectory) -> TrajectoryView:
         kind=row.kind,  # type: ignore[arg-type]
         node_path=row.node_path,
         value=row.value,
-        messages=row.messages,
+        steps=[TrajectoryStepView.model_validate(step) for step in row.messages],
     )
+
+
+def sft_records(row: Trajectory, task_id: str | None) -> Iterator[dict[str, Any]]:
+    """The stored trajectory's SFT records, in the shape of ``services.search.trajectories.sft_records``."""
+    for step_index, step in enumerate(row.messages):
+        yield {
+            "messages": step["messages"],
+            "job_id": row.job_id,
+            "task_id": task_id,
+            "kind": row.kind,
+            "trajectory_index": row.ordinal,
+            "step_index": step_index,
+            "node_path": row.node_path,
+            "node_id": step["node_id"],
+            "action": step["action"],
+            "value": row.value,
+        }

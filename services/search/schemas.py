@@ -162,12 +162,20 @@ class TreeView(BaseModel):
     nodes: list[TreeNode]
 
 
+class TrajectoryStepView(BaseModel):
+    """One training sample: on ``node_id``'s page the agent should answer ``messages[-1]``."""
+
+    node_id: int
+    action: str
+    messages: list[dict[str, str]] = Field(description="system, user (the policy prompt), assistant")
+
+
 class TrajectoryView(BaseModel):
     ordinal: int
     kind: Literal["valuable", "rollback"]
-    node_path: list[int]
+    node_path: list[int] = Field(description="rollback: root..P, S, P, C, ..., target")
     value: float
-    messages: list[dict[str, Any]]
+    steps: list[TrajectoryStepView]
 
 
 class TrajectoryList(BaseModel):

@@ -1,0 +1,221 @@
+"""The search's model interfaces over the model services (HTTP clients) or in-process role objects.
+
+Both kinds send one request per role per expansion: the policy once for the node, the world model
+and the reward model once each for all children (a batch over HTTP, concurrent calls in process).
+Every call, good or bad, is written to a ``CallLog``; the runner stores the log's records in
+``model_calls`` with the iteration that made them, which is the job's cost and failure report.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import Awaitable, Callable, Sequence
+from typing import Any, TypeVar
+
+from pydantic import ValidationError
+
+from common.db import CallOutcome
+from common.schemas import (
+    PolicyRequest,
+    PolicyResponse,
+    ReflectionRequest,
+    ReflectionResponse,
+    RewardRequest,
+    RewardResponse,
+    Usage,
+    WorldModelRequest,
+    WorldModelResponse,
+)
+from services._client import BatchItemError, ModelOutputError
+from services.roles import RoleError
+from services.search.mcts import Models, NodeState, Prediction, Proposal, Score, ScoreInput
+from services.search.store import CallRecord
+
+Req = TypeVar("Req")
+Resp = TypeVar("Resp")
+Batch = Callable[[list[Req]], Awaitable[list[Resp | Exception]]]
+
+POLICY, WORLD_MODEL, REWARD, REFLECTION = "policy", "world_model", "reward", "reflection"
+
+
+def outcome_of(exc: BaseException) -> CallOutcome:
+    """MALFORMED when a model answered with something unusable; ERROR when no answer came."""
+    if isinstance(exc, RoleError | ModelOutputError | ValidationError | ValueError | TypeError):
+        return CallOutcome.MALFORMED
+    if isinstance(exc, BatchItemError) and exc.kind == "model_output":
+        return CallOutcome.MALFORMED
+    return CallOutcome.ERROR
+
+
+class CallLog:
+    """The model calls of one job since the last ``drain``, and the time spent waiting on them."""
+
+    def __init__(self) -> None:
+        self._records: list[CallRecord] = []
+        self.wait_s = 0.0  # wall time inside model calls since the log was made (never drained)
+
+    def ok(self, role: str, usage: Usage, latency_s: float) -> None:
+        self._records.append(
+            CallRecord(role, CallOutcome.OK, usage.prompt_tokens, usage.completion_tokens, latency_s)
+        )
+
+    def failed(self, role: str, exc: BaseException, latency_s: float) -> None:
+        usage = getattr(exc, "usage", None) or Usage()
+        message = f"{type(exc).__name__}: {exc}"[:2000]
+        tokens = (usage.prompt_tokens, usage.completion_tokens)
+        self._records.append(CallRecord(role, outcome_of(exc), *tokens, latency_s, message))
+
+    def drain(self) -> list[CallRecord]:
+        records, self._records = self._records, []
+        return records
+
+
+async def gather_batch(
+    call: Callable[[Req], Awaitable[Resp]], requests: Sequence[Req]
+) -> list[Resp | Exception]:
+    """An in-process "batch": the calls run concurrently and each failure stays in its own slot."""
+    results = await asyncio.gather(*(call(r) for r in requests), return_exceptions=True)
+    for r in results:
+        if isinstance(r, BaseException) and not isinstance(r, Exception):
+            raise r
+    return list(results)  # type: ignore[arg-type]
+
+
+async def _batch(
+    log: CallLog, role: str, batch: Batch[Any, Any], requests: list[Any]
+) -> tuple[list[Any], float]:
+    """Run one batch, log one call per item, and return the results with the batch's wall time."""
+    started = time.perf_counter()
+    try:
+        results = list(await batch(requests))
+        if len(results) != len(requests):
+            raise ValueError(f"{role}: {len(results)} results for {len(requests)} requests")
+    except Exception as exc:  # the whole request failed: every item failed with it
+        results = [exc] * len(requests)
+    elapsed = time.perf_counter() - started
+    log.wait_s += elapsed
+    for result in results:
+        if isinstance(result, Exception):
+            log.failed(role, result, elapsed)
+        else:
+            log.ok(role, result.usage, result.usage.latency_s or elapsed)
+    return results, elapsed
+
+
+class ServiceProposer:
+    """``Proposer`` over ``propose(PolicyRequest)``: a ``PolicyClient`` method or ``Policy.propose``."""
+
+    def __init__(self, propose: Callable[[PolicyRequest], Awaitable[PolicyResponse]], log: CallLog) -> None:
+        self._propose = propose
+        self._log = log
+
+    async def propose(self, state: NodeState) -> Proposal:
+        request = PolicyRequest(
+            objective=state.objective,
+            observation=state.observation,
+            url=state.url,
+            history=state.history,
+            k=state.k,
+            seed=state.seed,
+        )
+        started = time.perf_counter()
+        try:
+            response = await self._propose(request)
+        except Exception as exc:
+            elapsed = time.perf_counter() - started
+            self._log.wait_s += elapsed
+            self._log.failed(POLICY, exc, elapsed)
+            raise
+        elapsed = time.perf_counter() - started
+        self._log.wait_s += elapsed
+        self._log.ok(POLICY, response.usage, response.usage.latency_s or elapsed)
+        error = response.shortfall.reason or None if response.shortfall else None
+        return Proposal(candidates=list(response.candidates), usage=response.usage, error=error)
+
+
+class ServicePredictor:
+    """``Predictor`` over a batch of ``WorldModelRequest``s."""
+
+    def __init__(self, predict_batch: Batch[WorldModelRequest, WorldModelResponse], log: CallLog) -> None:
+        self._batch = predict_batch
+        self._log = log
+
+    async def predict(self, state: NodeState, actions: list[str]) -> list[Prediction | Exception]:
+        requests = [
+            WorldModelRequest(
+                observation=state.observation,
+                url=state.url,
+                action=action,
+                objective=state.objective,
+                url_history=state.url_history,
+                seed=None if state.seed is None else state.seed + j,
+            )
+            for j, action in enumerate(actions)
+        ]
+        results, _ = await _batch(self._log, WORLD_MODEL, self._batch, requests)
+        return [
+            r if isinstance(r, Exception) else Prediction(observation=r.observation, url=r.url, usage=r.usage)
+            for r in results
+        ]
+
+
+class ServiceScorer:
+    """``Scorer`` over a batch of ``RewardRequest``s."""
+
+    def __init__(self, score_batch: Batch[RewardRequest, RewardResponse], log: CallLog) -> None:
+        self._batch = score_batch
+        self._log = log
+
+    async def score(self, objective: str, items: list[ScoreInput]) -> list[Score | Exception]:
+        requests = [
+            RewardRequest(
+                objective=objective, trajectory=item.trajectory, observation=item.observation, url=item.url,
+                seed=item.seed,
+            )
+            for item in items
+        ]
+        results, _ = await _batch(self._log, REWARD, self._batch, requests)
+        return [
+            r if isinstance(r, Exception) else Score(r.score, r.reason, r.value, r.usage)
+            for r in results
+        ]
+
+
+class ServiceReflector:
+    """The trajectory extractor's ``Reflector`` over ``reflect(ReflectionRequest)`` (the reward judge)."""
+
+    def __init__(
+        self, reflect: Callable[[ReflectionRequest], Awaitable[ReflectionResponse]], log: CallLog
+    ) -> None:
+        self._reflect = reflect
+        self._log = log
+
+    async def reflect(self, req: ReflectionRequest) -> ReflectionResponse:
+        started = time.perf_counter()
+        try:
+            response = await self._reflect(req)
+        except Exception as exc:
+            self._log.failed(REFLECTION, exc, time.perf_counter() - started)
+            raise
+        elapsed = time.perf_counter() - started
+        self._log.ok(REFLECTION, response.usage, response.usage.latency_s or elapsed)
+        return response
+
+
+def http_models(policy: Any, world_model: Any, reward: Any, log: CallLog) -> Models:
+    """Models over the three HTTP clients (``PolicyClient``, ``WorldModelClient``, ``RewardClient``)."""
+    return Models(
+        proposer=ServiceProposer(policy.propose, log),
+        predictor=ServicePredictor(world_model.predict_batch, log),
+        scorer=ServiceScorer(reward.score_batch, log),
+    )
+
+
+def role_models(policy: Any, world_model: Any, reward: Any, log: CallLog) -> Models:
+    """Models over in-process role objects (``Policy``, ``WorldModel``, ``Reward``): no HTTP at all."""
+    return Models(
+        proposer=ServiceProposer(policy.propose, log),
+        predictor=ServicePredictor(lambda reqs: gather_batch(world_model.predict, reqs), log),
+        scorer=ServiceScorer(lambda reqs: gather_batch(reward.score, reqs), log),
+    )

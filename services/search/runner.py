@@ -1,0 +1,325 @@
+"""Runs one job: claim it, rebuild its tree, iterate WebMCTS until a budget or a cancel, extract trajectories.
+
+The runner is the only place where the pure search meets the outside world (models, cache,
+database), and it does not need Celery: the worker calls ``run_job`` inside its task, the embedded
+demo calls it directly with SQLite, in-process roles and an in-memory cache
+(``local_environment``).
+
+Resuming is the normal path, not a special case: every run loads whatever tree the database holds
+(just the root on a first run) and continues at the job's iteration counter, whose generator
+``Random(f"{seed}:{iteration}")`` makes the continuation identical to an uninterrupted run.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+import traceback
+from collections.abc import AsyncIterator, Awaitable, Callable
+from contextlib import AbstractAsyncContextManager, asynccontextmanager
+from dataclasses import dataclass, field
+from typing import Any
+
+from sqlalchemy import Engine
+from sqlalchemy.orm import Session, sessionmaker
+
+from common.db import JobStatus, make_engine, session_factory
+from common.settings import Settings
+from services.search.adapters import CallLog, ServiceReflector, http_models, role_models
+from services.search.mcts import (
+    MCTSConfig,
+    Models,
+    PageCache,
+    SearchProgress,
+    StopReason,
+    TerminalReason,
+    Tree,
+    check_budget,
+    run_iteration,
+)
+from services.search.store import ClaimedJob, ClaimRefused, IterationWrite, JobStore, LeaseLost
+from services.search.trajectories import ExtractionConfig, Reflector, extract, step_messages
+
+log = logging.getLogger(__name__)
+
+# Job settings that shape trajectory extraction rather than the search itself.
+EXTRACTION_KEYS = ("trajectory_threshold",)
+
+
+@dataclass
+class JobKit:
+    """What one job runs against, opened for the duration of the job."""
+
+    models: Models
+    cache: PageCache | None
+    reflector: Reflector | None = None  # writes rollback reflections; None: valuable only
+
+
+Extract = Callable[[Tree, ClaimedJob, JobKit, float], Awaitable[list[dict[str, Any]]]]
+OpenKit = Callable[[ClaimedJob, CallLog], AbstractAsyncContextManager[JobKit]]
+
+
+@dataclass
+class RunnerEnvironment:
+    """The database, the model/cache factory and the trajectory extractor a runner uses."""
+
+    store: JobStore
+    settings: Settings
+    open_kit: OpenKit
+    extract: Extract | None = None  # None: no trajectories (the tree is still stored)
+
+
+@dataclass
+class RunResult:
+    """How one delivery of a job ended, with its timings (what the overhead benchmark reads)."""
+
+    status: str
+    stop_reason: str | None = None
+    iterations_run: int = 0
+    expanded_nodes: int = 0
+    new_nodes: int = 0
+    wall_s: float = 0.0  # the search loop, database writes included
+    model_wait_s: float = 0.0  # the part of wall_s spent waiting for model calls
+    extraction_s: float = 0.0
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def engine_s(self) -> float:
+        return self.wall_s - self.model_wait_s
+
+
+def mcts_config(settings: Settings, job_settings: dict[str, Any]) -> MCTSConfig:
+    overrides = {k: v for k, v in job_settings.items() if k not in EXTRACTION_KEYS}
+    return MCTSConfig.from_settings(settings.search, **overrides)
+
+
+def _progress(claim: ClaimedJob, tree: Tree) -> SearchProgress:
+    return SearchProgress(
+        iterations=claim.iterations,
+        nodes=len(tree),
+        usage=claim.usage,
+        elapsed_s=claim.search_time_s,
+        goals=sum(1 for n in tree if n.terminal_reason == TerminalReason.GOAL),
+        best_value=tree.best_value(),
+        cache_hits=claim.cache_hits,
+        cache_misses=claim.cache_misses,
+    )
+
+
+async def run_job(job_id: str, env: RunnerEnvironment, *, worker_id: str = "local") -> RunResult:
+    """Run or resume ``job_id`` to its end. Never raises for a job's own problems: they are recorded."""
+    claim = env.store.claim(job_id, worker_id, env.settings.search.max_attempts)
+    if isinstance(claim, ClaimRefused):
+        log.info("job %s not run: %s", job_id, claim.reason)
+        return RunResult(status=claim.status or "missing", notes=[claim.reason])
+    if claim.resumed:
+        log.info("job %s resumed at iteration %d (delivery %d)", job_id, claim.iterations, claim.lease)
+    result = RunResult(status=JobStatus.RUNNING.value)
+    calls = CallLog()
+    try:
+        tree = env.store.load_tree(job_id, claim.objective)
+        config = mcts_config(env.settings, claim.settings)
+        async with env.open_kit(claim, calls) as kit:
+            stop = await _search(env.store, claim, tree, config, kit, calls, result)
+            trajectories = None
+            if stop != StopReason.CANCELLED and env.extract is not None:
+                started = time.perf_counter()
+                threshold = float(claim.settings.get("trajectory_threshold",
+                                                     env.settings.search.trajectory_threshold))
+                trajectories = await env.extract(tree, claim, kit, threshold)
+                result.extraction_s = time.perf_counter() - started
+        status = JobStatus.CANCELLED if stop == StopReason.CANCELLED else JobStatus.SUCCEEDED
+        env.store.finish(job_id, claim.lease, status, stop.value, trajectories=trajectories,
+                         calls=calls.drain())
+        result.status, result.stop_reason = status.value, stop.value
+    except LeaseLost as exc:
+        log.warning("%s; this delivery stops without writing", exc)
+        result.status = "lease_lost"
+    except Exception as exc:
+        log.exception("job %s failed", job_id)
+        error = "".join(traceback.format_exception_only(exc)).strip()
+        try:
+            env.store.fail(job_id, claim.lease, error)
+        except LeaseLost:
+            result.status = "lease_lost"
+        else:
+            result.status = JobStatus.FAILED.value
+        result.notes.append(error)
+    return result
+
+
+async def _search(
+    store: JobStore,
+    claim: ClaimedJob,
+    tree: Tree,
+    config: MCTSConfig,
+    kit: JobKit,
+    calls: CallLog,
+    result: RunResult,
+) -> StopReason:
+    """The loop: one committed iteration at a time until the first stop reason."""
+    progress = _progress(claim, tree)
+    started = time.perf_counter()
+    wait_at_start = calls.wait_s
+    try:
+        while True:
+            progress.elapsed_s = claim.search_time_s + (time.perf_counter() - started)
+            if store.cancel_requested(claim.id):
+                return StopReason.CANCELLED
+            stop = check_budget(progress, config)
+            if stop is not None:
+                return stop
+            report = await run_iteration(tree, config, kit.models, kit.cache, progress.iterations)
+            if report.selected is None:
+                return report.stop or StopReason.EXHAUSTED
+            progress.iterations = report.iteration + 1
+            progress.usage = progress.usage + report.usage
+            progress.goals += report.goals
+            progress.cache_hits += report.cache_hits
+            progress.cache_misses += report.cache_misses
+            store.save_iteration(
+                claim.id,
+                claim.lease,
+                IterationWrite(
+                    report=report,
+                    node_count=len(tree),
+                    best_value=tree.best_value(),
+                    search_time_s=claim.search_time_s + (time.perf_counter() - started),
+                    calls=calls.drain(),
+                ),
+            )
+            result.iterations_run += 1
+            result.expanded_nodes += 1
+            result.new_nodes += len(report.new_nodes)
+    finally:
+        result.wall_s = time.perf_counter() - started
+        result.model_wait_s = calls.wait_s - wait_at_start
+
+
+# --- environments ---------------------------------------------------------------------------------
+
+
+_engines: dict[str, Engine] = {}
+
+
+def reset_process_state() -> None:
+    """Forget engines inherited over ``fork``; each process opens its own connections."""
+    for engine in _engines.values():
+        engine.dispose(close=False)
+    _engines.clear()
+
+
+def process_sessions(url: str) -> sessionmaker[Session]:
+    """One engine per database URL per process (a worker runs many jobs over one pool)."""
+    if url not in _engines:
+        _engines[url] = make_engine(url)
+    return session_factory(_engines[url])
+
+
+async def world_model_identity(client: Any, settings: Settings) -> str:
+    """The identity the URL cache keys on: what the world model service says it serves."""
+    try:
+        health = await client.health()
+        return f"{health.get('backend', '')}/{health.get('model', '')}"
+    except Exception:
+        llm = settings.world_model.llm
+        return f"{llm.backend}/{llm.model}"
+
+
+def http_environment(settings: Settings, sessions: sessionmaker[Session] | None = None) -> RunnerEnvironment:
+    """The production environment: the model services over HTTP, the page cache in Redis."""
+    from redis.asyncio import Redis
+
+    from common.cache import RedisPageCache
+    from services.policy.client import PolicyClient
+    from services.reward.client import RewardClient
+    from services.world_model.client import WorldModelClient
+
+    @asynccontextmanager
+    async def open_kit(claim: ClaimedJob, calls: CallLog) -> AsyncIterator[JobKit]:
+        s = settings
+        policy = PolicyClient(s.policy.client_url(), s.policy.auth_token, timeout=s.policy.llm.timeout_s)
+        world = WorldModelClient(
+            s.world_model.client_url(), s.world_model.auth_token, timeout=s.world_model.llm.timeout_s
+        )
+        reward = RewardClient(s.reward.client_url(), s.reward.auth_token, timeout=s.reward.llm.timeout_s)
+        redis = Redis.from_url(s.redis_url)
+        try:
+            cache = RedisPageCache(
+                redis,
+                namespace=s.search.cache_namespace,
+                world_model_id=await world_model_identity(world, s),
+                scope=s.search.cache_scope,
+                job_id=claim.id,
+                ttl_s=s.search.cache_ttl_s,
+            )
+            yield JobKit(
+                models=http_models(policy, world, reward, calls),
+                cache=cache,
+                reflector=ServiceReflector(reward.reflect, calls),
+            )
+        finally:
+            for client in (policy, world, reward):
+                await client.aclose()
+            await redis.aclose()
+
+    return RunnerEnvironment(
+        store=JobStore(sessions or process_sessions(settings.database_url)),
+        settings=settings,
+        open_kit=open_kit,
+        extract=default_extractor(),
+    )
+
+
+def worker_environment(settings: Settings) -> RunnerEnvironment:
+    return http_environment(settings)
+
+
+def local_environment(
+    settings: Settings,
+    sessions: sessionmaker[Session],
+    *,
+    policy: Any,
+    world_model: Any,
+    reward: Any,
+    cache_factory: Callable[[ClaimedJob], PageCache | None] | None = None,
+) -> RunnerEnvironment:
+    """In-process roles instead of HTTP services (the embedded demo), any cache (e.g. MemoryPageCache)."""
+
+    @asynccontextmanager
+    async def open_kit(claim: ClaimedJob, calls: CallLog) -> AsyncIterator[JobKit]:
+        yield JobKit(
+            models=role_models(policy, world_model, reward, calls),
+            cache=cache_factory(claim) if cache_factory else None,
+            reflector=ServiceReflector(reward.reflect, calls),
+        )
+
+    return RunnerEnvironment(store=JobStore(sessions), settings=settings, open_kit=open_kit,
+                             extract=default_extractor())
+
+
+async def extract_trajectories(
+    tree: Tree, claim: ClaimedJob, kit: JobKit, threshold: float
+) -> list[dict[str, Any]]:
+    """Valuable and rollback trajectories as rows: one chat (policy prompt + answer) per step."""
+    config = ExtractionConfig(trajectory_threshold=threshold, seed=int(claim.settings.get("seed") or 0))
+    result = await extract(tree, config, kit.reflector)
+    for error in result.errors:
+        log.warning("job %s: %s", claim.id, error)
+    return [
+        {
+            "kind": traj.kind,
+            "node_path": list(traj.node_path),
+            "value": traj.value,
+            "messages": [
+                {"node_id": step.node_id, "action": step.action,
+                 "messages": step_messages(tree.objective, step)}
+                for step in traj.steps
+            ],
+        }
+        for traj in result.trajectories
+    ]
+
+
+def default_extractor() -> Extract:
+    return extract_trajectories
