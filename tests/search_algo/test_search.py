@@ -173,6 +173,34 @@ def test_malformed_and_duplicate_candidates_are_dropped(site):
     )
 
 
+def test_a_policy_answering_nonsense_marks_the_node_instead_of_crashing(site):
+    class FakeNonsensePolicy:
+        def __init__(self, answer):
+            self.answer = answer
+
+        async def propose(self, state):
+            return self.answer
+
+    cases = {
+        "policy failed: returned NoneType, not a Proposal": None,
+        "no valid candidates (the policy returned none)": Proposal(candidates=None),
+        "no valid candidates (2 malformed)": Proposal(candidates=["click [1173]", {"action": "stop [x]"}]),
+    }
+    for reason, answer in cases.items():
+        models = Models(FakeNonsensePolicy(answer), ScriptedPredictor(site), ScriptedScorer(site))
+        tree, stop, *_ = run(drive(site, MCTSConfig(iterations=3), models=models))
+        assert tree.root.unexpandable_reason == reason and stop == StopReason.EXHAUSTED
+
+
+def test_a_broken_cache_degrades_to_no_cache(site):
+    class FakeDownCache:
+        async def get_or_set(self, url, page):
+            raise ConnectionError("redis down")
+
+    tree, _, progress, _ = run(drive(site, MCTSConfig(iterations=30, seed=0), cache=FakeDownCache()))
+    assert goal_nodes(tree) and progress.cache_hits == 0 and progress.cache_misses > 0
+
+
 def test_a_raising_policy_marks_the_node_and_the_search_continues_elsewhere(site):
     class FakeFlakyPolicy(ScriptedProposer):
         async def propose(self, state):

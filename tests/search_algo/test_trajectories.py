@@ -322,6 +322,14 @@ def test_a_failing_reflection_drops_only_its_rollbacks_and_is_reported(site, sea
     assert len(result.valuable) == 2
 
 
+def test_a_tree_without_anything_valuable_gives_no_trajectories():
+    tree = Tree.new(OBJECTIVE, "root page", "http://x/")
+    tree.add_child(0, action="click [1]", observation="p", reward_value=0.0, value=0.0)
+    result = run(extract(tree, ExtractionConfig(), RecordingReflector()))
+    assert result.valuable == [] and result.rollback == [] and not result.errors
+    assert list(sft_records(OBJECTIVE, result.trajectories)) == []
+
+
 def test_without_a_reflector_there_are_no_rollbacks(searched):
     result = run(extract(searched))
     assert result.rollback == [] and len(result.valuable) == 2 and not result.errors

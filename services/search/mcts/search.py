@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import inspect
 import math
+import random
 import time
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
@@ -18,7 +19,15 @@ from common.actions import ActionParseError, parse_action
 from common.schemas import Candidate, HistoryStep, Usage
 from services.search.mcts.budget import SearchProgress, StopReason, check_budget
 from services.search.mcts.config import MCTSConfig, iteration_rng
-from services.search.mcts.interfaces import Models, NodeState, PageCache, Prediction, Score, ScoreInput
+from services.search.mcts.interfaces import (
+    Models,
+    NodeState,
+    PageCache,
+    Prediction,
+    Proposal,
+    Score,
+    ScoreInput,
+)
 from services.search.mcts.tree import Node, TerminalReason, Tree
 
 _TIE = 1e-12  # UCB scores this close are a tie, broken by the iteration's generator
@@ -81,7 +90,7 @@ def ucb(child: Node, parent_visits: int, exploration: float) -> float:
     return child.value + exploration * math.sqrt(math.log(max(parent_visits, 1)) / max(child.visits, 1))
 
 
-def select(tree: Tree, config: MCTSConfig, rng) -> Node | None:
+def select(tree: Tree, config: MCTSConfig, rng: random.Random) -> Node | None:
     """Descend from the root to an unexpanded node; None when the whole tree is exhausted.
 
     At each level the not-yet-expanded children go first; among the candidates the highest UCB
@@ -148,6 +157,8 @@ def distinct_candidates(candidates: list[Candidate]) -> tuple[list[Candidate], i
     seen: set[str] = set()
     kept: list[Candidate] = []
     for cand in candidates:
+        if not isinstance(cand, Candidate):
+            continue
         try:
             canonical = str(parse_action(cand.action))
         except ActionParseError:
@@ -212,6 +223,8 @@ async def _through_cache(
             page, hit = await cache.get_or_set(pred.url, pred.observation)
         except Exception:  # a broken cache degrades to no cache, never to a failed expansion
             page, hit = pred.observation, False
+        if not isinstance(page, str) or not page.strip():
+            page, hit = pred.observation, False
         if hit:
             exp.cache_hits += 1
         else:
@@ -258,7 +271,12 @@ def _terminal_reason(value: float, action: str, depth: int, config: MCTSConfig) 
 
 
 async def expand(
-    tree: Tree, node_id: int, config: MCTSConfig, models: Models, cache: PageCache | None, rng
+    tree: Tree,
+    node_id: int,
+    config: MCTSConfig,
+    models: Models,
+    cache: PageCache | None,
+    rng: random.Random,
 ) -> Expansion:
     """Add the node's children; on failure mark the node unexpandable with the reason instead."""
     node = tree[node_id]
@@ -273,8 +291,11 @@ async def expand(
         node.unexpandable_reason = f"policy failed: {_describe(exc)}"
         exp.usage = _usage_of(exc)
         return exp
+    if not isinstance(proposal, Proposal):
+        node.unexpandable_reason = f"policy failed: returned {type(proposal).__name__}, not a Proposal"
+        return exp
     usages.append(proposal.usage)
-    cands, dropped = distinct_candidates(list(proposal.candidates))
+    cands, dropped = distinct_candidates(list(proposal.candidates or []))
     if not cands:
         why = proposal.error or (f"{dropped} malformed" if dropped else "the policy returned none")
         node.unexpandable_reason = f"no valid candidates ({why})"
