@@ -13,11 +13,6 @@ _THINK_PREFIX = re.compile(r"^\s*let'?s think step[- ]by[- ]step\.?\s*", re.IGNO
 _ANSWER_PHRASE = re.compile(r"in summary,? the next action i will perform is", re.IGNORECASE)
 
 
-def url_line(template: PromptTemplate, url: str, key: str = "url_line") -> str:
-    """The ``URL: ...`` line, or nothing when the URL is unknown (an empty line would mislead)."""
-    return template.part(key, url=url) if url else ""
-
-
 def trajectory_blocks(history: Sequence[HistoryStep], template: PromptTemplate = POLICY) -> str:
     """One ``<step-i>`` block per earlier step, numbered from 1, oldest first."""
     return "\n".join(
@@ -36,7 +31,7 @@ def policy_messages(
         objective=objective,
         trajectory=trajectory_blocks(history),
         observation=observation,
-        url_line=url_line(POLICY, url),
+        url_line=POLICY.url_line(url),
     )
 
 

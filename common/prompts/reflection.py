@@ -43,9 +43,9 @@ def reflection_messages(
         failed_action=failed_action,
         failed_reasoning_block=reasoning_block,
         parent_observation=parent_observation,
-        parent_url_line=REFLECTION.part("url_line", url=parent_url) if parent_url else "",
+        parent_url_line=REFLECTION.url_line(parent_url),
         failed_observation=failed_observation,
-        failed_url_line=REFLECTION.part("url_line", url=failed_url) if failed_url else "",
+        failed_url_line=REFLECTION.url_line(failed_url),
     )
 
 

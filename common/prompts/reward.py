@@ -11,7 +11,7 @@ from __future__ import annotations
 import re
 from collections.abc import Sequence
 
-from common.prompts.policy import trajectory_blocks, url_line
+from common.prompts.policy import trajectory_blocks
 from common.prompts.template import Message, ReplyParseError
 from common.prompts.templates import REWARD
 from common.schemas import HistoryStep
@@ -39,7 +39,7 @@ def reward_messages(
         objective=objective,
         trajectory=trajectory_blocks(trajectory, REWARD),
         observation=observation,
-        url_line=url_line(REWARD, url),
+        url_line=REWARD.url_line(url),
     )
 
 

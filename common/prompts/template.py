@@ -49,6 +49,10 @@ class PromptTemplate:
     def part(self, key: str, **fields: object) -> str:
         return self.parts[key].format(**fields)
 
+    def url_line(self, url: str) -> str:
+        """The ``URL: ...`` line, or nothing when the URL is unknown (an empty one would mislead)."""
+        return self.part("url_line", url=url) if url else ""
+
     def messages(self, **fields: object) -> list[Message]:
         """The chat: this template's system text, then the user text filled with ``fields``."""
         return [

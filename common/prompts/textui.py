@@ -12,7 +12,6 @@ import re
 
 from common.actions import parse_action
 from common.observation import parse_observation
-from common.prompts.policy import url_line
 from common.prompts.template import Message, PromptTemplate
 from common.prompts.templates import DENSE_CAPTION, ELEMENT_FUNCTIONALITY, STATE_TRANSITION
 
@@ -24,7 +23,7 @@ def _textui_messages(
 ) -> list[Message]:
     return template.messages(
         observation=observation,
-        url_line=url_line(template, url),
+        url_line=template.url_line(url),
         instruction=instruction,
         reference=reference,
         output_line=template.part("output_line", output_style=template.parts["output_style"]),
@@ -76,7 +75,7 @@ def state_transition_messages(
     reference = ""
     if after is not None:
         reference = STATE_TRANSITION.part(
-            "reference", observation=after, url_line=url_line(STATE_TRANSITION, url_after)
+            "reference", observation=after, url_line=STATE_TRANSITION.url_line(url_after)
         )
     instruction = STATE_TRANSITION.part("instruction", interaction=_interaction(before, action))
     return _textui_messages(STATE_TRANSITION, before, url_before, instruction, reference=reference)

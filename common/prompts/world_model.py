@@ -13,7 +13,6 @@ from __future__ import annotations
 import re
 from urllib.parse import urljoin, urlsplit
 
-from common.prompts.policy import url_line
 from common.prompts.template import Message, ReplyParseError
 from common.prompts.templates import WORLD_MODEL
 
@@ -39,7 +38,7 @@ def world_model_messages(observation: str, url: str, action: str, objective: str
     return WORLD_MODEL.messages(
         objective_block=WORLD_MODEL.part("objective_block", objective=objective) if objective else "",
         observation=observation,
-        url_line=url_line(WORLD_MODEL, url),
+        url_line=WORLD_MODEL.url_line(url),
         action=action,
     )
 
