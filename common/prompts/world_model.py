@@ -43,8 +43,8 @@ def world_model_messages(observation: str, url: str, action: str, objective: str
     )
 
 
-def _fenced_after(text: str, start: int, finished: bool) -> tuple[str, int] | None:
-    """The body of the first fenced block at or after ``start`` and where the block ends.
+def _fenced_after(text: str, start: int, finished: bool) -> str | None:
+    """The body of the first fenced block at or after ``start``.
 
     A bare word on the opening line is a language tag, not page text. A block the model stopped
     with ``[END]`` instead of a closing fence still counts, and so does one that runs to the end
@@ -64,14 +64,14 @@ def _fenced_after(text: str, start: int, finished: bool) -> tuple[str, int] | No
             end_mark = len(text)
         if end_mark < 0:
             raise PageParseError("the page's ``` block is never closed: the reply was probably cut off")
-        return text[body_at:end_mark], end_mark
-    return text[body_at:close_at], close_at + len(_FENCE)
+        return text[body_at:end_mark]
+    return text[body_at:close_at]
 
 
 def _split_page(body: str) -> tuple[str, str | None]:
     """The page without surrounding blank lines, [END] or a trailing ``URL:`` line, and that URL."""
     page = _END.sub("", body.rstrip()).rstrip()
-    page = page.lstrip("\r\n")
+    page = page.lstrip("\r\n ")  # WebArena indents with tabs, never spaces
     lines = page.split("\n")
     url = None
     if len(lines) > 1 and (match := _URL_LINE.fullmatch(lines[-1])):
@@ -85,9 +85,9 @@ def _locate_page(reply: str, finished: bool = False) -> tuple[str, str | None, i
     for match in reversed(list(_PHRASE.finditer(reply))):
         block = _fenced_after(reply, match.end(), finished)
         if block is not None:
-            page, url = _split_page(block[0])
+            page, url = _split_page(block)
             return page, url, match.start()
-    blocks = re.findall(r"```[A-Za-z0-9_+.-]*\n?(.*?)```", reply, flags=re.DOTALL)
+    blocks = re.findall(r"```(?:[A-Za-z0-9_+.-]*\n)?(.*?)```", reply, flags=re.DOTALL)
     for body in reversed(blocks):
         if _LOOKS_LIKE_PAGE.match(body):
             page, url = _split_page(body)

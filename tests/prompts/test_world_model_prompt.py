@@ -74,7 +74,7 @@ def test_url_line_before_the_phrase(next_page) -> None:
     [
         "In summary, the next web page observation is ```text\n{page}\n```",  # language tag
         "In summary, the next web page observation is:\n\n```\n{page}\n```\n\nI hope this helps.",
-        "in summary the next webpage observation is ```{page}```",  # one-line, loose phrase
+        "in summary the next webpage observation is ``` {page}```",  # one-line, loose phrase
         "In summary, the next web page observation is ```\n{page}\n[END]```",  # [END] inside the fence
         "In summary, the next web page observation is ```\n{page}\n[END]",  # stopped at [END], no fence
     ],
@@ -95,6 +95,11 @@ def test_the_block_after_the_last_phrase_wins_over_earlier_code_spans(next_page)
 def test_without_the_phrase_the_last_page_like_block_is_taken(next_page) -> None:
     reply = f"The click ```click [466]``` leads to the grid:\n```\n{next_page}\n```"
     assert extract_predicted_page(reply) == next_page
+
+
+def test_without_the_phrase_a_one_line_page_block_is_taken() -> None:
+    reply = "The next page is the project list: ```Tab 0 (current): Projects```"
+    assert extract_predicted_page(reply) == "Tab 0 (current): Projects"
 
 
 def test_the_released_codes_a11y_wrapper_is_read(next_page) -> None:
