@@ -3,8 +3,8 @@
 The pages are real accessibility trees from ``transitions_shopping_admin.json`` (task 1 of that
 file walks dashboard -> product 33 -> SALES menu -> REPORTS menu, which is our goal path) and
 product pages from ``initial_states.jsonl`` as dead ends. WebArena keeps the URL when a menu
-opens; the scripted world model gives an opened menu its own ``#fragment`` so the URL cache, which
-keys pages by URL, keeps those states apart.
+opens; the scripted world model gives an opened menu its own ``?menu=`` query so the URL cache,
+which keys pages by normalised URL (fragments dropped, queries kept), keeps those states apart.
 
 The three models are deterministic stand-ins for the GPU models (``Scripted*``): the policy
 proposes the page's scripted actions, the world model returns the edge's target page, the reward
@@ -14,9 +14,11 @@ model scores the page an action led to.
 from __future__ import annotations
 
 import json
+import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from common.cache import MemoryPageCache
 from common.schemas import Candidate, Usage
 from services.search.mcts import Models, NodeState, Prediction, Proposal, Score, ScoreInput
 
@@ -66,15 +68,15 @@ def load_site(fixtures_dir: Path) -> Site:
         Page("dashboard", f"{ADMIN}/admin/dashboard/", t[3]["observation"], 1),
         Page("product", f"{ADMIN}/catalog/product/edit/id/33/", t[3]["next_state_acctree"], 4),
         Page(
-            "product_sales", f"{ADMIN}/catalog/product/edit/id/33/#menu-sales", t[4]["next_state_acctree"], 4
+            "product_sales", f"{ADMIN}/catalog/product/edit/id/33/?menu=sales", t[4]["next_state_acctree"], 4
         ),
         Page(
             "product_reports",
-            f"{ADMIN}/catalog/product/edit/id/33/#menu-reports",
+            f"{ADMIN}/catalog/product/edit/id/33/?menu=reports",
             t[5]["next_state_acctree"],
             5,
         ),
-        Page("sales_menu", f"{ADMIN}/admin/dashboard/#menu-sales", t[9]["observation"], 2),
+        Page("sales_menu", f"{ADMIN}/admin/dashboard/?menu=sales", t[9]["observation"], 2),
         Page("orders", f"{ADMIN}/sales/order/", t[9]["next_state_acctree"], 2),
         Page(
             "product_237",
@@ -176,16 +178,6 @@ def scripted_models(site: Site) -> Models:
     return Models(ScriptedProposer(site), ScriptedPredictor(site), ScriptedScorer(site))
 
 
-class DictPageCache:
-    """The page cache's contract in a dict: the first page stored for a URL wins."""
-
-    def __init__(self) -> None:
-        self.pages: dict[str, str] = {}
-        self.hits = 0
-
-    async def get_or_set(self, url: str, page: str) -> tuple[str, bool]:
-        if url in self.pages:
-            self.hits += 1
-            return self.pages[url], True
-        self.pages[url] = page
-        return page, False
+def page_cache() -> MemoryPageCache:
+    """The real in-memory page cache, scoped to one test job."""
+    return MemoryPageCache(world_model_id="scripted-site", job_id=uuid.uuid4().hex)

@@ -29,10 +29,10 @@ from .invariants import check_tree
 from .site import (
     GOAL_PATH,
     OBJECTIVE,
-    DictPageCache,
     ScriptedPredictor,
     ScriptedProposer,
     ScriptedScorer,
+    page_cache,
     scripted_models,
 )
 
@@ -69,7 +69,7 @@ def goal_nodes(tree):
 
 def test_search_finds_the_goal_three_steps_deep_within_twelve_iterations(site):
     config = MCTSConfig(k=3, iterations=12, max_depth=6, seed=7)
-    tree, reason, progress, _ = run(drive(site, config, cache=DictPageCache()))
+    tree, reason, progress, _ = run(drive(site, config, cache=page_cache()))
     goals = goal_nodes(tree)
     assert goals, "no goal leaf within 12 iterations"
     assert [n.action for n in tree.path(goals[0].id)[1:]] == GOAL_PATH
@@ -89,7 +89,7 @@ def test_stop_at_goal_ends_the_search_at_the_first_goal_leaf(site):
 def test_every_iteration_keeps_the_tree_invariants_on_a_longer_search(site):
     # drive() checks the invariants after each iteration; here the tree also exhausts itself.
     config = MCTSConfig(iterations=60, max_depth=8, seed=3)
-    tree, reason, progress, _ = run(drive(site, config, cache=DictPageCache()))
+    tree, reason, progress, _ = run(drive(site, config, cache=page_cache()))
     assert reason == StopReason.EXHAUSTED and progress.iterations < 60
     assert all(n.terminal or n.unexpandable_reason or n.expanded for n in tree)
     dead_ends = [n for n in tree if n.unexpandable_reason]
@@ -312,8 +312,8 @@ def test_scores_outside_zero_one_and_short_batches_are_failures(site):
 
 def test_the_same_seed_gives_the_same_tree_node_for_node(site):
     config = MCTSConfig(iterations=15, seed=11)
-    first, *_ = run(drive(site, config, cache=DictPageCache()))
-    second, *_ = run(drive(site, config, cache=DictPageCache()))
+    first, *_ = run(drive(site, config, cache=page_cache()))
+    second, *_ = run(drive(site, config, cache=page_cache()))
     assert first.to_dict() == second.to_dict()
 
 
@@ -332,9 +332,9 @@ def test_different_seeds_break_ties_differently(site):
 
 def test_a_resumed_tree_continues_exactly_like_an_uninterrupted_one(site):
     config = MCTSConfig(iterations=14, seed=9)
-    whole, *_ = run(drive(site, config, cache=DictPageCache()))
+    whole, *_ = run(drive(site, config, cache=page_cache()))
 
-    cache = DictPageCache()
+    cache = page_cache()
     part, _, progress, _ = run(drive(site, MCTSConfig(iterations=6, seed=9), cache=cache))
     stored = Tree.from_dict(part.to_dict())  # what the store would rebuild from its rows
     resumed, *_ = run(drive(site, config, cache=cache, tree=stored, start=progress.iterations))
@@ -342,14 +342,14 @@ def test_a_resumed_tree_continues_exactly_like_an_uninterrupted_one(site):
 
 
 def test_two_branches_reaching_one_url_share_the_first_page(site):
-    cache = DictPageCache()
+    cache = page_cache()
     tree, _, progress, reports = run(drive(site, MCTSConfig(iterations=30, seed=0), cache=cache))
     product = [n for n in tree if n.url == site.pages["product"].url and n.action == "click [1173]"]
     assert len(product) == 2 and product[0].parent_id != product[1].parent_id
     # the sales-menu branch imagined another page for this URL; the first page generated won
     assert product[0].observation == product[1].observation == site.pages["product"].observation
     assert progress.cache_hits == cache.hits == sum(r.cache_hits for r in reports) >= 1
-    assert progress.cache_misses == len(cache.pages)
+    assert progress.cache_misses == cache.misses == len(cache.store)
 
 
 def test_without_a_cache_the_second_branch_keeps_its_own_page(site):
@@ -406,7 +406,7 @@ def test_search_convenience_loop_wall_time_cancel_and_callbacks(site):
             site.root.url,
             models,
             MCTSConfig(wall_time_s=0.0),
-            DictPageCache(),
+            page_cache(),
         )
     )
     assert result.stop_reason == StopReason.WALL_TIME and result.progress.iterations == 0
@@ -423,7 +423,7 @@ def test_search_convenience_loop_wall_time_cancel_and_callbacks(site):
             site.root.url,
             scripted_models(site),
             MCTSConfig(iterations=20),
-            DictPageCache(),
+            page_cache(),
             on_iteration=on_iteration,
             should_cancel=lambda: len(seen) >= 2,
         )

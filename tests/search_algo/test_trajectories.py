@@ -30,7 +30,7 @@ from services.search.trajectories import (
     write_jsonl,
 )
 
-from .site import OBJECTIVE, DictPageCache, scripted_models
+from .site import OBJECTIVE, page_cache, scripted_models
 
 
 def run(coro):
@@ -72,7 +72,7 @@ def searched(site):
             site.root.url,
             scripted_models(site),
             MCTSConfig(iterations=30, seed=0),
-            DictPageCache(),
+            page_cache(),
         )
     )
     return result.tree
