@@ -479,3 +479,8 @@ def test_config_from_settings_takes_defaults_and_refuses_unknown_options():
         MCTSConfig.from_settings(settings, depth=3)
     with pytest.raises(ValueError, match="k must be"):
         MCTSConfig(k=0)
+    bad = {"iterations": "3", "stop_at_goal": 1, "k": True, "max_tokens": -1, "exploration": None}
+    for name, value in bad.items():
+        with pytest.raises(ValueError, match=name):
+            MCTSConfig.from_settings(settings, **{name: value})
+    assert MCTSConfig(wall_time_s=3).wall_time_s == 3  # an int is a fine float

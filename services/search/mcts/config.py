@@ -21,6 +21,14 @@ class MCTSConfig:
     stop_at_goal: bool = False  # end the search (StopReason.GOAL) at the first goal leaf
 
     def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            wanted = {"int": int, "float": (int, float), "bool": bool}[str(f.type)]
+            if (isinstance(value, bool) and f.type != "bool") or not isinstance(value, wanted):
+                raise ValueError(f"{f.name} must be {f.type}, got {value!r}")
+        for name in ("iterations", "max_tokens", "wall_time_s"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must not be negative")
         if self.k < 1:
             raise ValueError("k must be at least 1")
         if self.max_depth < 1:
