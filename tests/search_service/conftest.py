@@ -1,44 +1,23 @@
-"""Fixtures of the search-service tests: a fresh Postgres database per test (migrated with Alembic).
+"""Fixtures of the search-service tests: fresh Postgres databases, the scripted site, the whole stack.
 
-Every database is created under a unique name and dropped afterwards, so these tests can run
-beside anyone else's on the same server.
+Every database, queue and cache namespace is created under a unique name and removed afterwards,
+so these tests can run beside anyone else's on the same servers.
 """
 
 from __future__ import annotations
 
-import os
-import uuid
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from contextlib import ExitStack
+from pathlib import Path
+from typing import Any
 
-import psycopg
 import pytest
 from sqlalchemy.orm import Session, sessionmaker
 
 from common.db import make_engine, session_factory
-from common.db.migrate import upgrade
-
-PG_ADMIN = os.environ.get("WEBSYNTH_TEST_PG_ADMIN", "postgresql://postgres@127.0.0.1:5432/test")
-PG_BASE = os.environ.get("WEBSYNTH_TEST_PG_BASE", "postgresql+psycopg://postgres@127.0.0.1:5432")
-
-
-def _admin(sql: str) -> None:
-    with psycopg.connect(PG_ADMIN, autocommit=True) as conn:
-        conn.execute(sql)
-
-
-def create_database(migrate: bool = True) -> str:
-    """A new, uniquely named database (migrated to head unless told otherwise); returns its URL."""
-    name = f"websynth_test_{uuid.uuid4().hex[:12]}"
-    _admin(f'CREATE DATABASE "{name}"')
-    url = f"{PG_BASE}/{name}"
-    if migrate:
-        upgrade(url)
-    return url
-
-
-def drop_database(url: str) -> None:
-    name = url.rsplit("/", 1)[1]
-    _admin(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+from tests.search_service.databases import create_database, drop_database
+from tests.search_service.harness import Stack, build_stack
+from tests.search_service.scripted_site import Script, Site, load_site
 
 
 @pytest.fixture
@@ -60,3 +39,19 @@ def sessions(pg_url: str) -> Iterator[sessionmaker[Session]]:
     engine = make_engine(pg_url)
     yield session_factory(engine)
     engine.dispose()
+
+
+@pytest.fixture(scope="session")
+def site(fixtures_dir: Path) -> Site:
+    return load_site(fixtures_dir)
+
+
+@pytest.fixture
+def make_stack(tmp_path: Path) -> Iterator[Callable[..., Stack]]:
+    """``make_stack(script, **search_settings)``: the running stack (no worker until started)."""
+    with ExitStack() as exit_stack:
+
+        def make(script: Script, **search: Any) -> Stack:
+            return build_stack(script, tmp_path, exit_stack, **search)
+
+        yield make

@@ -4,8 +4,8 @@ The pages are real accessibility trees (``transitions_shopping_admin.json``: the
 33, its SALES and REPORTS menus, the sales menu, the orders grid; ``initial_states.jsonl``: two
 more product pages). The goal, the REPORTS menu of product 33, is three actions from the
 dashboard. Two branches reach product 33 (from the dashboard and from the sales menu), so the
-URL cache must hit. An opened menu gets its own ``#fragment`` URL, since WebArena keeps the URL
-when a menu opens and the cache keys pages by URL.
+URL cache must hit. An opened menu gets its own ``?menu=`` URL, since WebArena keeps the URL when
+a menu opens and the cache keys pages by URL (without the fragment, which it drops).
 
 The reply functions read the page and the action out of the prompt that ``common.prompts`` built
 and answer in the paper's formats, so the real roles parse them exactly as they parse a model:
@@ -17,8 +17,8 @@ from __future__ import annotations
 import json
 import random
 import re
+import threading
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -28,9 +28,9 @@ ADMIN = "http://ec2-3-14-123-57.us-east-2.compute.amazonaws.com:7780/admin"
 OBJECTIVE = "What is the top-5 best-selling brand in Year 2021"
 DASHBOARD_URL = f"{ADMIN}/admin/dashboard/"
 PRODUCT_URL = f"{ADMIN}/catalog/product/edit/id/33/"
-GOAL_URL = f"{PRODUCT_URL}#menu-reports"
+GOAL_URL = f"{PRODUCT_URL}?menu=reports"
 
-Reply = Callable[..., list[str]]
+Messages = list[dict[str, str]]
 
 
 @dataclass
@@ -60,8 +60,8 @@ def load_site(fixtures_dir: Path) -> Site:
         row = json.loads(line)
         states.setdefault(row["start_url"], row["state"])
     p237, p418 = f"{ADMIN}/catalog/product/edit/id/237/", f"{ADMIN}/catalog/product/edit/id/418/"
-    sales_menu, orders = f"{DASHBOARD_URL}#menu-sales", f"{ADMIN}/sales/order/"
-    product_sales = f"{PRODUCT_URL}#menu-sales"
+    sales_menu, orders = f"{DASHBOARD_URL}?menu=sales", f"{ADMIN}/sales/order/"
+    product_sales = f"{PRODUCT_URL}?menu=sales"
     pages = {
         DASHBOARD_URL: t[3]["observation"],
         PRODUCT_URL: t[3]["next_state_acctree"],
@@ -142,23 +142,31 @@ _LAST_ACTION = re.compile(r"^- ACTION: (.*)$", re.MULTILINE)
 class Script:
     """Reply functions for the three scripted backends, with optional delay and failure injection.
 
-    ``delay_s`` slows every call of a role (to catch a job mid-run); ``garbage_urls`` makes the
-    world model answer a prose non-page for actions that lead to those URLs, ``failing_urls``
-    makes the reward model's backend fail outright for steps that reach them.
+    ``delay_s`` slows every call of a role; ``hold_policy_call`` (1-based) blocks that policy call
+    until ``release`` is set, with ``held`` set while it waits, so a test can act at a known point
+    in the middle of an iteration. ``garbage_urls`` makes the world model answer a prose non-page
+    for actions that lead to those URLs; ``failing_urls`` makes the reward model's backend fail
+    outright for steps that reach them.
     """
 
     site: Site
     delay_s: dict[str, float] = field(default_factory=dict)
     garbage_urls: set[str] = field(default_factory=set)
     failing_urls: set[str] = field(default_factory=set)
+    hold_policy_call: int | None = None
+    held: threading.Event = field(default_factory=threading.Event)
+    release: threading.Event = field(default_factory=threading.Event)
     calls: dict[str, int] = field(default_factory=lambda: {"policy": 0, "world_model": 0, "reward": 0})
 
     def _enter(self, role: str) -> None:
         self.calls[role] += 1
         if self.delay_s.get(role):
             time.sleep(self.delay_s[role])
+        if role == "policy" and self.calls[role] == self.hold_policy_call:
+            self.held.set()
+            self.release.wait(timeout=60)
 
-    def policy(self, messages: list[dict[str, str]], *, n: int, seed: int | None, temperature: float) -> list[str]:
+    def policy(self, messages: Messages, *, n: int, seed: int | None, temperature: float) -> list[str]:
         assert messages[0]["content"] == POLICY.system
         self._enter("policy")
         url = _url_of(_between(_user(messages), "\n\nOBSERVATION:\n", "\n\nWhat's the next action?"))
@@ -167,18 +175,17 @@ class Script:
         if not edges:
             edges = [Edge("stop [N/A]", "", "This page is not part of the site.")]
         return [
-            f"Let's think step-by-step. {e.reasoning} In summary, the next action I will perform is ```{e.action}```"
+            f"Let's think step-by-step. {e.reasoning} "
+            f"In summary, the next action I will perform is ```{e.action}```"
             for e in (edges[i % len(edges)] for i in range(n))
         ]
 
-    def world_model(
-        self, messages: list[dict[str, str]], *, n: int, seed: int | None, temperature: float
-    ) -> list[str]:
+    def world_model(self, messages: Messages, *, n: int, seed: int | None, temperature: float) -> list[str]:
         assert messages[0]["content"] == WORLD_MODEL.system
         self._enter("world_model")
         user = _user(messages)
         url = _url_of(_between(user, "Current web page observation:\n", "\n\nExecuted action:\n"))
-        action = _between(user, "\n\nExecuted action:\n", "\n\nPredict the next web page observation:").strip()
+        action = _between(user, "\n\nExecuted action:\n", "\n\nPredict the next web page").strip()
         edge = next((e for e in self.site.edges.get(url, []) if e.action == action), None)
         target = edge.target if edge and edge.target else url
         if target in self.garbage_urls:
@@ -186,7 +193,7 @@ class Script:
         page = self.site.pages.get(target, self.site.root_page)
         return [f"URL: {target}\nIn summary, the next web page observation is ```\n{page}\n```"] * n
 
-    def reward(self, messages: list[dict[str, str]], *, n: int, seed: int | None, temperature: float) -> list[str]:
+    def reward(self, messages: Messages, *, n: int, seed: int | None, temperature: float) -> list[str]:
         user = _user(messages)
         if messages[0]["content"] == REFLECTION.system:
             return [

@@ -1,0 +1,234 @@
+"""The whole search stack for end-to-end tests, every part real and isolated per test.
+
+- Postgres: a fresh database, migrated with Alembic (``conftest.create_database``).
+- Redis: the page cache under a unique key namespace, deleted afterwards.
+- RabbitMQ: a unique queue, deleted afterwards.
+- The three model services and the search API: real uvicorn servers on free ports (threads of the
+  test process, so a test can hold a scripted model call at an exact moment).
+- The worker: a real ``celery worker`` process (``--pool solo``: the process that runs the job is
+  the one a test kills).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+import uuid
+from contextlib import ExitStack
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import httpx
+import redis
+import uvicorn
+from kombu import Connection
+
+from common.db import make_engine, session_factory
+from common.llm.scripted import ScriptedBackend
+from common.settings import Settings
+from services.policy.app import create_app as policy_app
+from services.policy.role import Policy
+from services.reward.app import create_app as reward_app
+from services.reward.role import Reward
+from services.search.api import create_app as search_app
+from services.world_model.app import create_app as world_model_app
+from services.world_model.role import WorldModel
+from tests.search_service.databases import create_database, drop_database
+from tests.search_service.scripted_site import Script
+
+ROOT = Path(__file__).resolve().parents[2]
+BROKER = os.environ.get("WEBSYNTH_TEST_BROKER", "amqp://guest:guest@127.0.0.1:5672//")
+REDIS = os.environ.get("WEBSYNTH_TEST_REDIS", "redis://127.0.0.1:6379/0")
+API_TOKEN = "search-secret"
+MODEL_TOKEN = "model-secret"
+FINISHED = {"succeeded", "failed", "cancelled"}
+
+
+class ServerThread:
+    """A uvicorn server on a free port, in a thread of this process."""
+
+    def __init__(self, app: Any) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.sock.bind(("127.0.0.1", 0))
+        self.url = f"http://127.0.0.1:{self.sock.getsockname()[1]}"
+        self.server = uvicorn.Server(uvicorn.Config(app, log_level="warning", lifespan="on"))
+        self.thread = threading.Thread(target=self.server.run, kwargs={"sockets": [self.sock]}, daemon=True)
+
+    def start(self) -> ServerThread:
+        self.thread.start()
+        deadline = time.monotonic() + 15
+        while not self.server.started:
+            if time.monotonic() > deadline or not self.thread.is_alive():
+                raise RuntimeError(f"server at {self.url} did not start")
+            time.sleep(0.02)
+        return self
+
+    def stop(self) -> None:
+        self.server.should_exit = True
+        self.thread.join(timeout=10)
+        self.sock.close()
+
+
+class WorkerProcess:
+    """``celery -A services.search.worker worker`` on the test's queue."""
+
+    def __init__(self, env: dict[str, str], queue: str, log_path: Path) -> None:
+        self.log_path = log_path
+        self._log = open(log_path, "ab")  # noqa: SIM115 (closed in stop/kill)
+        cmd = [
+            sys.executable, "-m", "celery", "-A", "services.search.worker", "worker",
+            "-Q", queue, "--pool", "solo", "-n", f"{uuid.uuid4().hex[:8]}@%h",
+            "--without-gossip", "--without-mingle", "--without-heartbeat", "-l", "INFO",
+        ]  # fmt: skip
+        self.proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=self._log, stderr=subprocess.STDOUT)
+
+    def kill(self) -> None:
+        """SIGKILL: no shutdown, no ack, the connection to RabbitMQ just drops."""
+        self.proc.send_signal(signal.SIGKILL)
+        self.proc.wait(timeout=10)
+        self._log.close()
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(timeout=5)
+        self._log.close()
+
+    def log(self) -> str:
+        return self.log_path.read_text(errors="replace")
+
+
+@dataclass
+class Stack:
+    settings: Settings
+    env: dict[str, str]
+    api: httpx.Client
+    script: Script
+    tmp: Path
+    sessions: Any
+    workers: list[WorkerProcess] = field(default_factory=list)
+
+    def start_worker(self) -> WorkerProcess:
+        log_path = self.tmp / f"worker{len(self.workers)}.log"
+        worker = WorkerProcess(self.env, self.settings.search.queue, log_path)
+        self.workers.append(worker)
+        return worker
+
+    def submit(self, **body: Any) -> dict[str, Any]:
+        response = self.api.post("/v1/jobs", json=body)
+        assert response.status_code == 201, response.text
+        return response.json()
+
+    def job(self, job_id: str) -> dict[str, Any]:
+        response = self.api.get(f"/v1/jobs/{job_id}")
+        assert response.status_code == 200, response.text
+        return response.json()
+
+    def wait(self, job_id: str, until: Any = None, timeout: float = 60.0) -> dict[str, Any]:
+        """Poll the job over REST until ``until(job)`` (default: it has finished)."""
+        until = until or (lambda job: job["status"] in FINISHED)
+        deadline = time.monotonic() + timeout
+        while True:
+            job = self.job(job_id)
+            if until(job):
+                return job
+            if time.monotonic() > deadline:
+                logs = "\n".join(w.log()[-4000:] for w in self.workers)
+                raise AssertionError(f"job {job_id} stuck at {job}\nworker logs:\n{logs}")
+            time.sleep(0.05)
+
+
+def stack_settings(db_url: str, queue: str, namespace: str, urls: dict[str, str], **search: Any) -> Settings:
+    return Settings(
+        database_url=db_url,
+        redis_url=REDIS,
+        broker_url=BROKER,
+        policy={"url": urls["policy"], "auth_token": MODEL_TOKEN},
+        world_model={"url": urls["world_model"], "auth_token": MODEL_TOKEN},
+        reward={"url": urls["reward"], "auth_token": MODEL_TOKEN},
+        search={"queue": queue, "cache_namespace": namespace, "auth_token": API_TOKEN, **search},
+    )
+
+
+def worker_env(settings: Settings) -> dict[str, str]:
+    """The same settings as ``WEBSYNTH_*`` variables for the worker process."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("WEBSYNTH_")}
+    env.update(
+        WEBSYNTH_DATABASE_URL=settings.database_url,
+        WEBSYNTH_REDIS_URL=settings.redis_url,
+        WEBSYNTH_BROKER_URL=settings.broker_url,
+        PYTHONPATH=str(ROOT),
+    )
+    for role in ("policy", "world_model", "reward"):
+        section = getattr(settings, role)
+        env[f"WEBSYNTH_{role.upper()}__URL"] = section.client_url()
+        env[f"WEBSYNTH_{role.upper()}__AUTH_TOKEN"] = section.auth_token or ""
+    for name, value in settings.search.model_dump().items():
+        if value is not None:
+            env[f"WEBSYNTH_SEARCH__{name.upper()}"] = str(value)
+    return env
+
+
+def model_services(script: Script, stack: ExitStack) -> dict[str, str]:
+    """The three model services on the scripted backend, as real HTTP servers."""
+    base = Settings()
+    policy_settings = base.policy.model_copy(update={"auth_token": MODEL_TOKEN})
+    world_settings = base.world_model.model_copy(update={"auth_token": MODEL_TOKEN})
+    world_settings.llm.max_tokens = 100_000  # whole admin pages, several thousand words
+    reward_settings = base.reward.model_copy(update={"auth_token": MODEL_TOKEN})
+    apps = {
+        "policy": policy_app(Policy(ScriptedBackend(script.policy), policy_settings), policy_settings),
+        "world_model": world_model_app(
+            WorldModel(ScriptedBackend(script.world_model), world_settings), world_settings
+        ),
+        "reward": reward_app(Reward(ScriptedBackend(script.reward), reward_settings), reward_settings),
+    }
+    urls = {}
+    for role, app in apps.items():
+        server = ServerThread(app).start()
+        stack.callback(server.stop)
+        urls[role] = server.url
+    return urls
+
+
+def build_stack(script: Script, tmp: Path, exit_stack: ExitStack, **search: Any) -> Stack:
+    db_url = create_database()
+    exit_stack.callback(drop_database, db_url)
+    queue = f"websynth.test.{uuid.uuid4().hex[:10]}"
+    namespace = f"websynth_test_{uuid.uuid4().hex[:10]}"
+    exit_stack.callback(_delete_queue, queue)
+    exit_stack.callback(_delete_keys, namespace)
+    settings = stack_settings(db_url, queue, namespace, model_services(script, exit_stack), **search)
+    api_server = ServerThread(search_app(settings)).start()
+    exit_stack.callback(api_server.stop)
+    api = httpx.Client(base_url=api_server.url, headers={"Authorization": f"Bearer {API_TOKEN}"}, timeout=30)
+    exit_stack.callback(api.close)
+    engine = make_engine(db_url)
+    exit_stack.callback(engine.dispose)
+    stack = Stack(settings, worker_env(settings), api, script, tmp, session_factory(engine))
+    exit_stack.callback(lambda: [w.stop() for w in stack.workers])
+    return stack
+
+
+def _delete_queue(queue: str) -> None:
+    with Connection(BROKER) as conn:
+        conn.default_channel.queue_delete(queue)
+
+
+def _delete_keys(namespace: str) -> None:
+    client = redis.Redis.from_url(REDIS)
+    keys = list(client.scan_iter(match=f"{namespace}:*", count=500))
+    if keys:
+        client.unlink(*keys)
+    client.close()
