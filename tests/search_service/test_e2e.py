@@ -14,7 +14,7 @@ from tests.search_service.harness import REDIS
 from tests.search_service.scripted_site import GOAL_URL, OBJECTIVE, PRODUCT_URL, Script, Site
 
 
-def test_job_submitted_over_rest_completes_with_its_tree_cache_hits_and_sft_export(make_stack, site: Site) -> None:
+def test_rest_job_completes_with_tree_in_postgres_cache_hits_and_sft_export(make_stack, site: Site) -> None:
     stack = make_stack(Script(site))
     stack.start_worker()
     job = stack.submit(objective=OBJECTIVE, start_url=site.root_url, observation=site.root_page,
@@ -51,7 +51,9 @@ def test_job_submitted_over_rest_completes_with_its_tree_cache_hits_and_sft_expo
     progress = done["progress"]
     assert progress["cache_hits"] >= 1
     with stack.sessions() as s:
-        wm_calls = s.scalar(select(func.count()).where(ModelCall.job_id == job["id"], ModelCall.role == "world_model"))
+        wm_calls = s.scalar(
+            select(func.count()).where(ModelCall.job_id == job["id"], ModelCall.role == "world_model")
+        )
     assert progress["cache_hits"] + progress["cache_misses"] == wm_calls
     keys = list(redis.Redis.from_url(REDIS).scan_iter(match=f"{stack.settings.search.cache_namespace}:*"))
     assert len(keys) == progress["cache_misses"]
@@ -60,7 +62,8 @@ def test_job_submitted_over_rest_completes_with_its_tree_cache_hits_and_sft_expo
     cost = done["cost"]
     assert cost["model_failures"] == 0
     assert cost["model_calls"] == sum(r["calls"] for r in cost["by_role"].values())
-    assert cost["total_tokens"] == sum(r["prompt_tokens"] + r["completion_tokens"] for r in cost["by_role"].values())
+    roles = cost["by_role"].values()
+    assert cost["total_tokens"] == sum(r["prompt_tokens"] + r["completion_tokens"] for r in roles)
     assert cost["by_role"]["policy"]["calls"] == 10
 
     # Trajectories: valuable ones end at a valuable node, rollback ones go back from a failed sibling.
