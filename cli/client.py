@@ -1,9 +1,459 @@
-"""Commands of this area (being written)."""
+"""``websynth submit | status | show | cancel | export``: talk to a running search API.
+
+Every mistake a user can make here ends in one readable message and a non-zero exit code, never a
+traceback: the API is down (which URL, how to start it), the token is wrong, the task file is
+missing or malformed (which file, which config, what is wrong), the job does not exist.
+Exit codes: 1 the API refused or the job failed, 2 bad input on our side, 3 the API is unreachable.
+"""
 
 from __future__ import annotations
 
+import json
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any, NoReturn
+
+import httpx
 import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from common.settings import Settings
+from services.search.schemas import SearchOptions
+from services.search.tasks_io import TaskFileError, config_jobs, parse_task_file
+
+FINISHED = {"succeeded", "failed", "cancelled"}
+EXIT_REFUSED, EXIT_INPUT, EXIT_UNREACHABLE = 1, 2, 3
+
+out = Console()
+err = Console(stderr=True)
 
 
-def register(*apps: typer.Typer) -> None:
-    """Add this module's commands to the given Typer apps."""
+class CliError(Exception):
+    """A message for the user and the exit code that goes with it."""
+
+    def __init__(self, message: str, code: int = EXIT_REFUSED) -> None:
+        super().__init__(message)
+        self.code = code
+
+
+def fail(error: CliError) -> NoReturn:
+    err.print(f"[bold red]error:[/] {error}", highlight=False)
+    raise typer.Exit(error.code)
+
+
+@contextmanager
+def user_errors() -> Iterator[None]:
+    """Turn a ``CliError`` raised inside into its message and exit code."""
+    try:
+        yield
+    except CliError as exc:
+        fail(exc)
+
+
+def default_api_url() -> str:
+    """Where the search API listens according to the settings (a wildcard bind means this host)."""
+    search = Settings().search
+    host = "127.0.0.1" if search.host in ("0.0.0.0", "::", "") else search.host
+    return f"http://{host}:{search.port}"
+
+
+def how_to_start(url: str) -> str:
+    return (
+        f"Start it with `websynth serve search` (and a worker: `websynth worker`), or the whole stack "
+        f"with `docker compose up -d`; if it runs somewhere else than {url}, pass --api URL "
+        "(or set WEBSYNTH_API_URL)."
+    )
+
+
+class SearchApi:
+    """A small synchronous client of the search REST API that speaks in ``CliError``s."""
+
+    def __init__(self, url: str, token: str | None, timeout: float = 30.0) -> None:
+        self.url = url.rstrip("/")
+        headers = {"Authorization": f"Bearer {token}"} if token else {}
+        self.http = httpx.Client(base_url=self.url, headers=headers, timeout=timeout)
+
+    def close(self) -> None:
+        self.http.close()
+
+    def _check(self, response: httpx.Response, what: str) -> httpx.Response:
+        if response.is_success:
+            return response
+        try:
+            detail = response.json().get("detail", response.text)
+        except (ValueError, AttributeError):
+            detail = response.text
+        if isinstance(detail, list):  # FastAPI's validation errors
+            detail = "; ".join(f"{'.'.join(map(str, d.get('loc', [])))}: {d.get('msg')}" for d in detail)
+        status = response.status_code
+        if status == 401:
+            raise CliError(
+                f"the search API at {self.url} refused the token ({detail}): pass --token "
+                "or set WEBSYNTH_SEARCH__AUTH_TOKEN to the API's token"
+            )
+        if status == 404:
+            raise CliError(f"{what}: {detail}")
+        raise CliError(f"{what}: the search API answered {status}: {detail}")
+
+    def request(self, method: str, path: str, what: str, **kwargs: Any) -> httpx.Response:
+        try:
+            response = self.http.request(method, path, **kwargs)
+        except httpx.TransportError as exc:
+            raise CliError(
+                f"cannot reach the search API at {self.url} ({type(exc).__name__}: {exc}). "
+                + how_to_start(self.url),
+                EXIT_UNREACHABLE,
+            ) from exc
+        return self._check(response, what)
+
+    def json(self, method: str, path: str, what: str, **kwargs: Any) -> Any:
+        return self.request(method, path, what, **kwargs).json()
+
+    @contextmanager
+    def stream(self, path: str, what: str, params: dict[str, Any]) -> Iterator[httpx.Response]:
+        try:
+            with self.http.stream("GET", path, params=params) as response:
+                if not response.is_success:
+                    response.read()
+                yield self._check(response, what)
+        except httpx.TransportError as exc:
+            raise CliError(
+                f"cannot reach the search API at {self.url} ({type(exc).__name__}: {exc}). "
+                + how_to_start(self.url),
+                EXIT_UNREACHABLE,
+            ) from exc
+
+
+@contextmanager
+def api_session(url: str | None, token: str | None) -> Iterator[SearchApi]:
+    api = SearchApi(url or default_api_url(), token if token is not None else Settings().search.auth_token)
+    try:
+        with user_errors():
+            yield api
+    finally:
+        api.close()
+
+
+# --- task files ----------------------------------------------------------------------------------
+
+
+def read_task_file(path: Path) -> bytes:
+    """The file's bytes after checking, as the API will, that it holds at least one usable config."""
+    if not path.exists():
+        raise CliError(f"task file {path} does not exist", EXIT_INPUT)
+    if not path.is_file():
+        raise CliError(f"task file {path} is not a file", EXIT_INPUT)
+    body = path.read_bytes()
+    try:
+        configs = parse_task_file(body)
+    except (TaskFileError, UnicodeDecodeError) as exc:
+        raise CliError(f"task file {path}: {exc}", EXIT_INPUT) from exc
+    jobs, rejected = config_jobs(configs, SearchOptions())
+    if jobs:
+        for r in rejected:
+            name = f"config {r.index}" + (f" (task_id {r.task_id})" if r.task_id else "")
+            err.print(f"[yellow]warning:[/] {path}: {name} is skipped: {r.reason}", highlight=False)
+    else:
+        reasons = "; ".join(f"config {r.index}: {r.reason}" for r in rejected[:5]) or "it holds no configs"
+        more = f" (and {len(rejected) - 5} more)" if len(rejected) > 5 else ""
+        raise CliError(f"task file {path} has no usable task config: {reasons}{more}", EXIT_INPUT)
+    return body
+
+
+def read_page(path: Path) -> str:
+    if not path.is_file():
+        raise CliError(f"start page file {path} does not exist", EXIT_INPUT)
+    text = path.read_text(encoding="utf-8")
+    if not text.strip():
+        raise CliError(f"start page file {path} is empty", EXIT_INPUT)
+    return text
+
+
+# --- following a job -----------------------------------------------------------------------------
+
+
+def _progress_text(job: dict[str, Any]) -> str:
+    p, cost = job["progress"], job["cost"]
+    return (
+        f"{job['status']:<9} nodes {p['nodes']:>4}  best {p['best_value']:.2f}  "
+        f"cache hits {p['cache_hits']}  tokens {cost['total_tokens']:,}"
+    )
+
+
+def follow(api: SearchApi, job_ids: list[str], interval: float = 1.0) -> list[dict[str, Any]]:
+    """Poll the jobs until each has finished, with one progress bar per job; returns their last state."""
+    last: dict[str, dict[str, Any]] = {}
+    columns = (
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[info]}"),
+        TimeElapsedColumn(),
+    )
+    with Progress(*columns, console=out, transient=False) as bars:
+        tasks = {jid: bars.add_task(f"job {jid[:8]}", total=None, info="queued") for jid in job_ids}
+        while True:
+            for jid in job_ids:
+                if jid in last and last[jid]["status"] in FINISHED:
+                    continue
+                job = api.json("GET", f"/v1/jobs/{jid}", f"job {jid}")
+                last[jid] = job
+                total = job["settings"].get("iterations")
+                done = job["progress"]["iterations"]
+                if job["status"] in FINISHED:  # a search may end early (goal, exhausted tree)
+                    total = done = max(done, 1)
+                bars.update(tasks[jid], total=total, completed=done, info=_progress_text(job))
+            if all(last[j]["status"] in FINISHED for j in job_ids):
+                return [last[j] for j in job_ids]
+            time.sleep(interval)
+
+
+def _report_finished(jobs: list[dict[str, Any]]) -> None:
+    for job in jobs:
+        line = f"job {job['id']}: {job['status']}"
+        if job.get("stop_reason"):
+            line += f" ({job['stop_reason']})"
+        if job.get("error"):
+            line += f": {job['error']}"
+        (err if job["status"] == "failed" else out).print(line, highlight=False)
+    if any(j["status"] == "failed" for j in jobs):
+        raise CliError("a job failed; `websynth show JOB` has its details")
+
+
+# --- best trajectory -----------------------------------------------------------------------------
+
+
+def best_path(nodes: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The principal line of a tree: from the root, the highest-valued child each step (ties: more visits).
+
+    Failed children (``terminal_reason == "failed"``) are never part of it.
+    """
+    children: dict[int | None, list[dict[str, Any]]] = {}
+    for node in nodes:
+        children.setdefault(node["parent_id"], []).append(node)
+    roots = children.get(None, [])
+    path: list[dict[str, Any]] = []
+    current = roots[0] if roots else None
+    while current is not None:
+        path.append(current)
+        options = [c for c in children.get(current["id"], []) if c.get("terminal_reason") != "failed"]
+        current = max(options, key=lambda c: (c["value"], c["visits"], -c["id"]), default=None)
+    return path
+
+
+def best_trajectory(api: SearchApi, job_id: str) -> tuple[str, list[str], float | None]:
+    """``(where it came from, actions, value)``: the best valuable trajectory, else the tree's best line."""
+    listing = api.json("GET", f"/v1/jobs/{job_id}/trajectories", f"job {job_id}", params={"kind": "valuable"})
+    items = listing.get("items", [])
+    if items:
+        best = max(items, key=lambda t: (t["value"], -len(t["steps"])))
+        return "best valuable trajectory", [s["action"] for s in best["steps"]], best["value"]
+    tree = api.json("GET", f"/v1/jobs/{job_id}/tree", f"job {job_id}")
+    path = best_path(tree["nodes"])
+    value = path[-1]["value"] if len(path) > 1 else None
+    return "best line of the tree (no valuable trajectory)", [n["action"] for n in path[1:]], value
+
+
+def print_actions(title: str, actions: list[str], value: float | None) -> None:
+    suffix = f" (value {value:.2f})" if value is not None else ""
+    out.print(f"[bold]{title}[/]{suffix}:", highlight=False)
+    if not actions:
+        out.print("  (none: the search did not get past the start page)")
+    for i, action in enumerate(actions, start=1):
+        out.print(f"  {i}. {action}", highlight=False, markup=False)
+
+
+# --- commands ------------------------------------------------------------------------------------
+
+ApiOption = typer.Option(
+    None, "--api", envvar="WEBSYNTH_API_URL", help="search API URL (default: from settings)"
+)
+TokenOption = typer.Option(
+    None, "--token", envvar="WEBSYNTH_SEARCH__AUTH_TOKEN", help="bearer token of the API"
+)
+
+
+def submit(
+    task_file: Path | None = typer.Argument(
+        None, help="a WebArena task-config file (JSON list, object or JSON Lines)"
+    ),
+    objective: str | None = typer.Option(None, help="submit one job with this objective instead of a file"),
+    start_page: Path | None = typer.Option(
+        None, help="with --objective: the start page (accessibility-tree text)"
+    ),
+    start_url: str = typer.Option("", help="with --objective: the start page's URL"),
+    example: bool = typer.Option(False, "--example", help="submit the example site's task (the demo's)"),
+    iterations: int | None = typer.Option(None, min=1, help="iteration budget of each job"),
+    max_depth: int | None = typer.Option(None, min=1, help="depth limit of each job"),
+    seed: int | None = typer.Option(None, help="seed of each job"),
+    follow_: bool = typer.Option(False, "--follow", "-f", help="show progress until the jobs finish"),
+    interval: float = typer.Option(1.0, min=0.05, help="seconds between progress polls"),
+    api_url: str | None = ApiOption,
+    token: str | None = TokenOption,
+) -> None:
+    """Submit search jobs: a task-config file, one --objective with its --start-page, or --example."""
+    budgets = {"iterations": iterations, "max_depth": max_depth, "seed": seed}
+    options = {k: v for k, v in budgets.items() if v is not None}
+    with user_errors():
+        if sum([task_file is not None, objective is not None, example]) != 1:
+            raise CliError(
+                "give exactly one of: a task file, --objective (with --start-page), --example", EXIT_INPUT
+            )
+        payload: dict[str, Any] | None = None
+        body = b""
+        if objective is not None:
+            if start_page is None:
+                raise CliError(
+                    "--objective needs --start-page FILE: the page the search starts from", EXIT_INPUT
+                )
+            payload = {"objective": objective, "start_url": start_url, "observation": read_page(start_page)}
+        elif example:
+            from example_site import load_site
+
+            body = json.dumps([load_site().task_config()]).encode()
+        else:
+            assert task_file is not None
+            body = read_task_file(task_file)
+    with api_session(api_url, token) as api:
+        if payload is not None:
+            job_ids = [api.json("POST", "/v1/jobs", "submit", json=payload | options)["id"]]
+        else:
+            result = api.json(
+                "POST",
+                "/v1/jobs/bulk",
+                "submit",
+                params=options,
+                content=body,
+                headers={"Content-Type": "application/json"},
+            )
+            for r in result.get("rejected", []):
+                err.print(f"[yellow]warning:[/] config {r['index']} rejected: {r['reason']}", highlight=False)
+            job_ids = [j["id"] for j in result["accepted"]]
+        for jid in job_ids:
+            out.print(f"submitted job {jid}", highlight=False)
+        if follow_:
+            _report_finished(follow(api, job_ids, interval))
+
+
+def status(
+    job_id: str = typer.Argument(..., help="the job's id"),
+    api_url: str | None = ApiOption,
+    token: str | None = TokenOption,
+) -> None:
+    """One line: the job's status and progress."""
+    with api_session(api_url, token) as api:
+        job = api.json("GET", f"/v1/jobs/{job_id}", f"job {job_id}")
+        p = job["progress"]
+        total = job["settings"].get("iterations")
+        out.print(
+            f"{job['id']}  {job['status']}  iterations {p['iterations']}/{total}  nodes {p['nodes']}  "
+            f"best value {p['best_value']:.2f}  cache hits {p['cache_hits']}  "
+            f"tokens {job['cost']['total_tokens']:,}"
+            + (f"  stop: {job['stop_reason']}" if job["stop_reason"] else ""),
+            highlight=False,
+        )
+
+
+def show(
+    job_id: str = typer.Argument(..., help="the job's id"),
+    api_url: str | None = ApiOption,
+    token: str | None = TokenOption,
+) -> None:
+    """The job in full: status, progress, cost by model role, and its best trajectory as actions."""
+    with api_session(api_url, token) as api:
+        job = api.json("GET", f"/v1/jobs/{job_id}", f"job {job_id}")
+        p, cost = job["progress"], job["cost"]
+        out.print(f"[bold]job {job['id']}[/]  {job['status']}", highlight=False)
+        out.print(f"objective: {job['objective']}", highlight=False, markup=False)
+        if job["start_url"]:
+            out.print(f"start url: {job['start_url']}", highlight=False, markup=False)
+        if job["stop_reason"]:
+            out.print(f"stopped:   {job['stop_reason']}", highlight=False)
+        if job["error"]:
+            out.print(f"[red]error:[/] {job['error']}", highlight=False)
+        out.print(
+            f"progress:  {p['iterations']} iterations, {p['nodes']} nodes, best value {p['best_value']:.2f}, "
+            f"cache hits {p['cache_hits']} / misses {p['cache_misses']}, {p['trajectories']} trajectories, "
+            f"{p['search_time_s']:.1f} s searching",
+            highlight=False,
+        )
+        table = Table(
+            "role",
+            "calls",
+            "failures",
+            "prompt tokens",
+            "completion tokens",
+            "latency s",
+            title=f"cost: {cost['total_tokens']:,} tokens in {cost['model_calls']} model calls",
+        )
+        for role, c in sorted(cost["by_role"].items()):
+            table.add_row(
+                role,
+                str(c["calls"]),
+                str(c["failures"]),
+                f"{c['prompt_tokens']:,}",
+                f"{c['completion_tokens']:,}",
+                f"{c['latency_s']:.2f}",
+            )
+        out.print(table)
+        print_actions(*best_trajectory(api, job_id))
+
+
+def cancel(
+    job_id: str = typer.Argument(..., help="the job's id"),
+    api_url: str | None = ApiOption,
+    token: str | None = TokenOption,
+) -> None:
+    """Ask a job to stop (a running job stops after its current iteration)."""
+    with api_session(api_url, token) as api:
+        job = api.json("POST", f"/v1/jobs/{job_id}/cancel", f"job {job_id}")
+        out.print(
+            f"job {job['id']}: {job['status']}" + (" (cancel requested)" if job["cancel_requested"] else ""),
+            highlight=False,
+        )
+
+
+def export(
+    job_id: str | None = typer.Argument(None, help="one job's samples (default: every job's)"),
+    output: Path = typer.Option(..., "--output", "-o", help="the JSONL file to write"),
+    kind: str | None = typer.Option(None, help="valuable or rollback (default: both)"),
+    min_value: float | None = typer.Option(None, help="only trajectories at least this valuable"),
+    api_url: str | None = ApiOption,
+    token: str | None = TokenOption,
+) -> None:
+    """Write SFT samples (chat JSONL: system, user, assistant) of one job or all jobs to a file."""
+    with user_errors():
+        if kind not in (None, "valuable", "rollback"):
+            raise CliError(f"--kind must be valuable or rollback, not {kind!r}", EXIT_INPUT)
+        if output.is_dir():
+            raise CliError(f"--output {output} is a directory; name a file", EXIT_INPUT)
+        if not output.parent.exists():
+            raise CliError(f"--output {output}: folder {output.parent} does not exist", EXIT_INPUT)
+    params = {k: v for k, v in {"kind": kind, "min_value": min_value}.items() if v is not None}
+    path = f"/v1/jobs/{job_id}/export.jsonl" if job_id else "/v1/export.jsonl"
+    what = f"job {job_id}" if job_id else "export"
+    partial = output.with_name(output.name + ".part")
+    count = 0
+    try:
+        with api_session(api_url, token) as api, api.stream(path, what, params) as response:
+            with partial.open("w", encoding="utf-8") as f:
+                for line in response.iter_lines():
+                    if line.strip():
+                        f.write(line + "\n")
+                        count += 1
+            partial.replace(output)
+    finally:
+        partial.unlink(missing_ok=True)
+    out.print(f"wrote {count} SFT samples to {output}", highlight=False)
+    if count == 0:
+        err.print("[yellow]warning:[/] no samples: the jobs have no trajectories (yet)")
+
+
+def register(app: typer.Typer, *_: typer.Typer) -> None:
+    """Add ``submit``, ``status``, ``show``, ``cancel`` and ``export`` to ``websynth``."""
+    for command in (submit, status, show, cancel, export):
+        app.command(command.__name__)(command)
