@@ -13,7 +13,7 @@ import random
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 
-from browser_env.env import BrowserEnv, StepResult
+from browser_env.env import BrowserEnv, Snapshot, StepResult
 from collection.explore import ActionWeights, choose_action
 from collection.records import TransitionRecord, content_hash
 from collection.store import TransitionStore
@@ -66,6 +66,7 @@ class StepEvent:
     episode: int
     step: int
     action: str
+    before: Snapshot
     result: StepResult
     new: bool | None  # None when the action failed and nothing was stored
     stats: CollectStats
@@ -150,5 +151,5 @@ def _episode(
             else:
                 stats.duplicates += 1
         if on_step is not None:
-            on_step(StepEvent(episode, step, str(action), result, new, stats))
+            on_step(StepEvent(episode, step, str(action), before, result, new, stats))
         before = after

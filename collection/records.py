@@ -121,7 +121,11 @@ def iter_jsonl(path: str | Path) -> Iterator[TransitionRecord]:
             try:
                 record = TransitionRecord.model_validate_json(line)
             except ValidationError as exc:
-                raise TransitionFileError(f"{path}:{number}: not a {SCHEMA} record: {exc}") from None
+                problems = "; ".join(
+                    f"{'.'.join(str(part) for part in err['loc']) or 'line'}: {err['msg']}"
+                    for err in exc.errors()
+                )
+                raise TransitionFileError(f"{path}:{number}: not a {SCHEMA} record: {problems}") from None
             if record.content_hash != record.expected_hash():
                 raise TransitionFileError(f"{path}:{number}: content_hash does not match the transition")
             yield record
