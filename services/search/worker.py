@@ -78,11 +78,12 @@ def run_job_task(self: Task, job_id: str) -> dict[str, Any]:
     redelivered = bool((self.request.delivery_info or {}).get("redelivered"))
     worker_id = f"{self.request.hostname}:{self.request.id}"
     try:
-        outcome = asyncio.run(run_job(job_id, worker_environment(settings), worker_id=worker_id))
+        result = asyncio.run(run_job(job_id, worker_environment(settings), worker_id=worker_id))
     except Exception:  # run_job records its own failures; this is the last line of defence
         log.exception("job %s: the runner itself failed", job_id)
         return {"job_id": job_id, "status": "error", "redelivered": redelivered}
-    return {"job_id": job_id, "status": outcome, "redelivered": redelivered}
+    return {"job_id": job_id, "status": result.status, "stop_reason": result.stop_reason,
+            "iterations_run": result.iterations_run, "redelivered": redelivered}
 
 
 def enqueue_job(celery_app: Celery, queue: str) -> Any:

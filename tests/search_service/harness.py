@@ -85,7 +85,7 @@ class WorkerProcess:
         cmd = [
             sys.executable, "-m", "celery", "-A", "services.search.worker", "worker",
             "-Q", queue, "--pool", "solo", "-n", f"{uuid.uuid4().hex[:8]}@%h",
-            "--without-gossip", "--without-mingle", "--without-heartbeat", "-l", "INFO",
+            "--without-gossip", "--without-mingle", "-l", "INFO",
         ]  # fmt: skip
         self.proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=self._log, stderr=subprocess.STDOUT)
 
@@ -96,8 +96,9 @@ class WorkerProcess:
         self._log.close()
 
     def stop(self) -> None:
+        """Cold shutdown: the test is done with it."""
         if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
+            self.proc.send_signal(signal.SIGQUIT)
             try:
                 self.proc.wait(timeout=15)
             except subprocess.TimeoutExpired:
