@@ -1,9 +1,74 @@
-"""Commands of this area (being written)."""
+"""Operations: ``websynth serve search`` (REST API), ``websynth worker`` (Celery), ``websynth db upgrade``.
+
+All three read the same settings (``WEBSYNTH_*``), so an API, its workers and the migration agree
+on the database, the broker and the queue without further flags.
+"""
 
 from __future__ import annotations
 
 import typer
 
+from common.settings import Settings
 
-def register(*apps: typer.Typer) -> None:
-    """Add this module's commands to the given Typer apps."""
+db_app = typer.Typer(help="The database schema (Alembic migrations).", no_args_is_help=True)
+
+
+def serve_search(
+    host: str | None = typer.Option(None, help="address to bind (default: WEBSYNTH_SEARCH__HOST)"),
+    port: int | None = typer.Option(None, help="port to bind (default: WEBSYNTH_SEARCH__PORT)"),
+    workers: int = typer.Option(1, min=1, help="uvicorn worker processes (the API keeps no state)"),
+) -> None:
+    """Start the search REST API (jobs, trees, trajectories, SFT export; docs at /docs)."""
+    import uvicorn
+
+    settings = Settings()
+    uvicorn.run(
+        "services.search.api:app_from_env",
+        factory=True,
+        host=host or settings.search.host,
+        port=port if port is not None else settings.search.port,
+        workers=workers,
+        log_level=settings.log_level.lower(),
+    )
+
+
+def worker(
+    concurrency: int = typer.Option(1, min=1, help="jobs run at once by this worker"),
+    pool: str = typer.Option("prefork", help="prefork (one process per job), solo or threads"),
+    queue: str | None = typer.Option(None, help="queue to consume (default: WEBSYNTH_SEARCH__QUEUE)"),
+    name: str = typer.Option("search@%h", help="node name; %h is the host name"),
+) -> None:
+    """Start a Celery worker that runs search jobs (scale out by starting more)."""
+    from services.search.worker import app, settings
+
+    app.worker_main(
+        [
+            "worker",
+            "--queues", queue or settings.search.queue,
+            "--concurrency", str(concurrency),
+            "--pool", pool,
+            "--hostname", name,
+            "--loglevel", settings.log_level,
+            "--prefetch-multiplier", "1",
+        ]
+    )  # fmt: skip
+
+
+@db_app.command("upgrade")
+def db_upgrade(
+    revision: str = typer.Argument("head", help="target revision"),
+    url: str | None = typer.Option(None, help="database URL (default: WEBSYNTH_DATABASE_URL)"),
+) -> None:
+    """Migrate the database to ``revision`` (alembic upgrade head)."""
+    from common.db.migrate import upgrade
+
+    target = url or Settings().database_url
+    upgrade(target, revision, configure_logging=True)
+    typer.echo(f"database at revision {revision}: {target.rsplit('@', 1)[-1]}")
+
+
+def register(app: typer.Typer, serve_app: typer.Typer, *_: typer.Typer) -> None:
+    """``serve search`` under ``websynth serve``; ``worker`` and ``db`` at the top level."""
+    serve_app.command("search")(serve_search)
+    app.command("worker")(worker)
+    app.add_typer(db_app, name="db")

@@ -181,3 +181,8 @@ def create_app(settings: Settings | None = None, service: JobService | None = No
     app.add_middleware(MetricsMiddleware, metrics=metrics,
                        paths=lambda: {getattr(r, "path", "") for r in app.router.routes})
     return app
+
+
+def app_from_env() -> FastAPI:
+    """The app configured by ``WEBSYNTH_*`` (the uvicorn factory of ``websynth serve search``)."""
+    return create_app(Settings())
