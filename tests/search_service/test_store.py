@@ -1,0 +1,127 @@
+"""The tree store's guarantees (lease fencing, one transaction per iteration, poison jobs) and the
+runner without Celery (the embedded path: SQLite, in-process roles, in-memory cache)."""
+
+from __future__ import annotations
+
+import asyncio
+from pathlib import Path
+
+import pytest
+from sqlalchemy import select
+
+from common.cache import MemoryPageCache
+from common.db import Job, ModelCall, Node, make_engine, session_factory, transaction
+from common.db.migrate import upgrade
+from common.llm.scripted import ScriptedBackend
+from common.schemas import Usage
+from common.settings import Settings
+from services.policy.role import Policy
+from services.reward.role import Reward
+from services.search.jobs import JobService
+from services.search.mcts import IterationReport
+from services.search.runner import local_environment, run_job
+from services.search.schemas import JobCreate
+from services.search.store import CallRecord, ClaimedJob, ClaimRefused, IterationWrite, JobStore, LeaseLost
+from services.world_model.role import WorldModel
+from tests.search_service.scripted_site import OBJECTIVE, Script, Site
+
+
+def new_job(sessions, site: Site) -> str:
+    with transaction(sessions) as s:
+        job = Job(objective=OBJECTIVE, start_url=site.root_url, start_observation=site.root_page)
+        s.add(job)
+    return job.id
+
+
+def one_iteration(store: JobStore, claim: ClaimedJob, iteration: int = 0) -> IterationWrite:
+    tree = store.load_tree(claim.id, claim.objective)
+    child = tree.add_child(0, action="click [12]", observation="[1] RootWebArea 'x'", url="http://x/",
+                           score=3, reward_value=0.5, value=0.5, visits=1)
+    root = tree.root
+    root.visits, root.value, root.expanded = 1, 0.5, True
+    report = IterationReport(iteration=iteration, selected=0, new_nodes=[child], updated_nodes=[root],
+                             usage=Usage(prompt_tokens=10, calls=1))
+    return IterationWrite(report, len(tree), 0.5, 1.0, [CallRecord("policy", prompt_tokens=10)])
+
+
+def test_a_newer_delivery_fences_off_the_old_one(sessions, site: Site) -> None:
+    store = JobStore(sessions)
+    job_id = new_job(sessions, site)
+    old = store.claim(job_id, "worker-a", max_attempts=5)
+    new = store.claim(job_id, "worker-b", max_attempts=5)  # e.g. redelivered while "a" looked dead
+    assert isinstance(old, ClaimedJob) and isinstance(new, ClaimedJob)
+    assert (old.lease, new.lease, new.resumed) == (1, 2, True)
+
+    with pytest.raises(LeaseLost):
+        store.save_iteration(job_id, old.lease, one_iteration(store, old))
+    with sessions() as s:
+        assert s.scalars(select(Node.node_index).where(Node.job_id == job_id)).all() == [0]
+        assert s.get(Job, job_id).iterations == 0
+
+    store.save_iteration(job_id, new.lease, one_iteration(store, new))
+    with sessions() as s:
+        job = s.get(Job, job_id)
+        assert (job.iterations, job.node_count, job.worker_id, job.model_calls) == (1, 2, "worker-b", 1)
+        assert s.scalar(select(Node.visits).where(Node.job_id == job_id, Node.node_index == 0)) == 1
+
+
+def test_an_iteration_is_all_or_nothing(sessions, site: Site) -> None:
+    store = JobStore(sessions)
+    job_id = new_job(sessions, site)
+    claim = store.claim(job_id, "w", max_attempts=5)
+    store.save_iteration(job_id, claim.lease, one_iteration(store, claim))
+    # Writing iteration 0's nodes again, as iteration 1, hits UNIQUE(job_id, node_index): nothing of it stays.
+    replay = one_iteration(store, claim, iteration=1)
+    replay.report.new_nodes[0].id = 1
+    replay.report.updated_nodes[0].visits = 99
+    with pytest.raises(Exception, match="uq_nodes_job_id_node_index"):
+        store.save_iteration(job_id, claim.lease, replay)
+    with sessions() as s:
+        job = s.get(Job, job_id)
+        assert (job.iterations, job.model_calls, job.prompt_tokens) == (1, 1, 10)
+        assert s.scalar(select(Node.visits).where(Node.job_id == job_id, Node.node_index == 0)) == 1
+        assert len(s.scalars(select(ModelCall).where(ModelCall.job_id == job_id)).all()) == 1
+    # The same iteration delivered twice is refused by the counter guard, not applied twice.
+    with pytest.raises(LeaseLost):
+        store.save_iteration(job_id, claim.lease, one_iteration(store, claim, iteration=0))
+
+
+def test_a_job_that_keeps_killing_its_worker_is_failed_after_max_attempts(sessions, site: Site) -> None:
+    store = JobStore(sessions)
+    job_id = new_job(sessions, site)
+    for _ in range(3):
+        assert isinstance(store.claim(job_id, "w", max_attempts=3), ClaimedJob)
+    refused = store.claim(job_id, "w", max_attempts=3)
+    assert isinstance(refused, ClaimRefused) and refused.status == "failed"
+    with sessions() as s:
+        job = s.get(Job, job_id)
+    assert job.status == "failed" and "gave up after 3 deliveries" in job.error
+
+
+def test_runner_without_celery_on_sqlite_with_in_process_roles(tmp_path: Path, site: Site) -> None:
+    """The embedded path: the same runner over SQLite, the roles in process and the memory cache."""
+    url = f"sqlite:///{tmp_path / 'demo.db'}"
+    upgrade(url)
+    sessions = session_factory(make_engine(url))
+    settings = Settings(database_url=url)
+    settings.world_model.llm.max_tokens = 100_000
+    script = Script(site)
+    env = local_environment(
+        settings, sessions,
+        policy=Policy(ScriptedBackend(script.policy), settings.policy),
+        world_model=WorldModel(ScriptedBackend(script.world_model), settings.world_model),
+        reward=Reward(ScriptedBackend(script.reward), settings.reward),
+        cache_factory=lambda claim: MemoryPageCache(world_model_id="scripted", job_id=claim.id),
+    )  # fmt: skip
+    service = JobService(sessions, settings, enqueue=lambda _job_id: None)
+    job = service.submit(JobCreate(objective=OBJECTIVE, start_url=site.root_url, observation=site.root_page,
+                                   iterations=6, seed=2))
+    result = asyncio.run(run_job(job.id, env))
+    assert (result.status, result.stop_reason, result.iterations_run) == ("succeeded", "iterations", 6)
+    detail = service.get(job.id)
+    assert detail.progress.nodes == len(service.tree(job.id).nodes) == result.new_nodes + 1
+    assert detail.cost.by_role["policy"].calls == 6
+    assert detail.progress.trajectories == len(service.trajectories(job.id).items) > 0
+    again = asyncio.run(run_job(job.id, env))  # a duplicate delivery of a finished job does nothing
+    assert again.status == "succeeded" and again.iterations_run == 0
+    assert service.get(job.id).attempts == 1
