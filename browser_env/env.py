@@ -26,10 +26,32 @@ from browser_env.axtree import NodeInfo, render_observation
 from common.actions import Action, ActionParseError, ActionType, parse_action
 from common.observation import Observation, parse_observation
 
-# Set by a script in every document: a renderer-initiated navigation fires beforeunload in the old
-# document before the request leaves, so reading the flag right after an action is race-free.
-_NAV_FLAG_SCRIPT = "addEventListener('beforeunload', () => { window.__websynthLeaving = true; });"
-_READ_NAV_FLAG = "() => new Promise(r => setTimeout(() => r(window.__websynthLeaving === true), 0))"
+# Run in every document. A renderer-initiated navigation fires beforeunload in the old document
+# before its request leaves, and a new tab comes from window.open or a link with a target, so reading
+# these flags right after an action (same renderer, a task later) tells whether to wait, race-free.
+_PAGE_SIGNALS_SCRIPT = """(() => {
+  window.__websynthLeaving = false;
+  window.__websynthPopups = 0;
+  addEventListener('beforeunload', () => { window.__websynthLeaving = true; });
+  const open = window.open;
+  window.open = function (...args) {
+    const opened = open.apply(this, args);
+    if (opened) window.__websynthPopups += 1;
+    return opened;
+  };
+  addEventListener('click', (event) => {
+    const link = event.target instanceof Element ? event.target.closest('a[href][target]') : null;
+    const target = link ? link.target.toLowerCase() : '';
+    if (link && !['', '_self', '_parent', '_top'].includes(target)) {
+      setTimeout(() => { if (!event.defaultPrevented) window.__websynthPopups += 1; }, 0);
+    }
+  }, true);
+})();"""
+_READ_PAGE_SIGNALS = """() => new Promise(resolve => setTimeout(() => {
+  const popups = window.__websynthPopups || 0;
+  window.__websynthPopups = 0;
+  resolve([window.__websynthLeaving === true, popups]);
+}, 0))"""
 _NO_REQUEST_GRACE_S = 2.0
 _SCROLL_JS = {
     "up": "(document.scrollingElement || document.body).scrollTop = "
@@ -130,7 +152,7 @@ class BrowserEnv:
         )
         context.set_default_timeout(self.config.action_timeout_ms)
         context.set_default_navigation_timeout(self.config.navigation_timeout_ms)
-        context.add_init_script(_NAV_FLAG_SCRIPT)
+        context.add_init_script(_PAGE_SIGNALS_SCRIPT)
         context.route("**/*", self._guard)
         self._context = context
         self._page = context.new_page()
@@ -168,6 +190,10 @@ class BrowserEnv:
     # ------------------------------------------------------------------ observation
     def observe(self, screenshot: bool | None = None) -> Snapshot:
         """The current tab as WebArena renders it, with the tab header of all open tabs."""
+        if self.page.is_closed():  # the page closed itself (window.close): WebArena's close_tab rule
+            self._cdp.pop(self.page, None)
+            pages = self.context.pages
+            self._page = pages[-1] if pages else self.context.new_page()
         page = self.page
         nodes = self._session(page).send("Accessibility.getFullAXTree", {})["nodes"]
         pages = self.context.pages
@@ -301,15 +327,17 @@ class BrowserEnv:
         raise ActionError(f"element [{element_id}] ({info.text}) is not visible (it has no on-screen box)")
 
     def _with_navigation(self, act: Callable[[], None]) -> None:
-        """Run an input action, then wait for a navigation it started to commit and load.
+        """Run an input action, then wait for what it started: a navigation, new tabs.
 
         Playwright's mouse and keyboard calls return as soon as the input is dispatched, before a
-        link's navigation commits; observing then would read the old page or a half-built one.
+        link's navigation commits or a new tab appears; observing then would read the old page, a
+        half-built one, or a tab list without the new tab.
         """
         page = self.page
         requested: list[Request] = []
         failed: list[Request] = []
         committed: list[bool] = []
+        popups: list[Page] = []
 
         def on_request(req: Request) -> None:
             if req.is_navigation_request() and req.frame == page.main_frame:
@@ -323,30 +351,52 @@ class BrowserEnv:
             if frame == page.main_frame:
                 committed.append(True)
 
-        page.on("request", on_request)
-        page.on("requestfailed", on_failed)
-        page.on("framenavigated", on_navigated)
+        listeners: list[tuple[str, Callable[..., None]]] = [
+            ("request", on_request),
+            ("requestfailed", on_failed),
+            ("framenavigated", on_navigated),
+            ("popup", popups.append),
+        ]
+        for event, listener in listeners:
+            page.on(event, listener)
         try:
             act()
             try:
-                leaving = bool(page.evaluate(_READ_NAV_FLAG))
+                leaving, opened = page.evaluate(_READ_PAGE_SIGNALS)
             except PlaywrightError:
-                leaving = True  # the document went away under us: a navigation committed
-            if not (leaving or requested or committed):
-                return
-            waited_from = time.monotonic()
-            deadline = waited_from + self.config.navigation_timeout_ms / 1000
-            while not committed and time.monotonic() < deadline:
-                if requested and (requested[-1] in failed or requested[-1] in self._refused_navigations):
-                    return  # the navigation failed or was refused: the page stays as it was
-                if not requested and time.monotonic() - waited_from > _NO_REQUEST_GRACE_S:
-                    return  # beforeunload fired but no request followed: the page cancelled it
-                page.wait_for_timeout(10)
-            page.wait_for_load_state("load")
+                leaving, opened = True, 0  # the document went away under us: a navigation committed
+            if leaving or requested or committed:
+                self._wait_for_commit(page, requested, failed, committed)
+            self._wait_for_popups(page, popups, int(opened))
+        except PlaywrightError:
+            if not page.is_closed():
+                raise
+            # The action closed its own tab (window.close); observe() moves to another one.
         finally:
-            page.remove_listener("request", on_request)
-            page.remove_listener("requestfailed", on_failed)
-            page.remove_listener("framenavigated", on_navigated)
+            for event, listener in listeners:
+                page.remove_listener(event, listener)
+
+    def _wait_for_commit(
+        self, page: Page, requested: list[Request], failed: list[Request], committed: list[bool]
+    ) -> None:
+        waited_from = time.monotonic()
+        deadline = waited_from + self.config.navigation_timeout_ms / 1000
+        while not committed and time.monotonic() < deadline:
+            if requested and (requested[-1] in failed or requested[-1] in self._refused_navigations):
+                return  # the navigation failed or was refused: the page stays as it was
+            if not requested and time.monotonic() - waited_from > _NO_REQUEST_GRACE_S:
+                return  # beforeunload fired but no request followed: the page cancelled it
+            page.wait_for_timeout(10)
+        page.wait_for_load_state("load")
+
+    def _wait_for_popups(self, page: Page, popups: list[Page], expected: int) -> None:
+        """New tabs stay in the background (as in WebArena) but are listed once they have loaded."""
+        deadline = time.monotonic() + _NO_REQUEST_GRACE_S
+        while len(popups) < expected and time.monotonic() < deadline:
+            page.wait_for_timeout(10)
+        for popup in popups:
+            with contextlib.suppress(PlaywrightError):
+                popup.wait_for_load_state("load")
 
     # ------------------------------------------------------------------ plumbing
     def _session(self, page: Page) -> CDPSession:

@@ -16,6 +16,8 @@ from cli.main import app
 from collection import load_jsonl
 from common.db import CollectionRun, make_engine, session_factory
 
+pytestmark = pytest.mark.browser
+
 
 def test_collect_command_runs_on_the_example_site(pg_url: str, tmp_path: Path) -> None:
     out = tmp_path / "run.jsonl"

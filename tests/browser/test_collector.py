@@ -17,6 +17,8 @@ from common.db import CollectionRun, Transition, make_engine, session_factory
 from common.observation import parse_observation
 from tests.browser.conftest import CheckedEnv
 
+pytestmark = pytest.mark.browser
+
 EPISODES, STEPS, SEED = 3, 5, 11
 
 

@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import pytest
+
 from browser_env import Snapshot, StaticServer
 from common.observation import Element
 from tests.browser.conftest import CheckedEnv
+
+pytestmark = pytest.mark.browser
 
 BREEZE = "Breeze Sport Wireless Earbuds, IPX7 Waterproof, Charging Case (Coral)"
 
@@ -183,3 +187,21 @@ def test_stop_ends_with_the_answer_and_screenshots_on_request(
     assert stop.ok and stop.done and stop.answer == "$89.99" and stop.snapshot.url == home.url
     shot = env.observe(screenshot=True)
     assert shot.screenshot is not None and shot.screenshot.startswith(b"\x89PNG\r\n\x1a\n")
+
+
+def test_new_tabs_from_the_page_are_listed_once_loaded_and_a_tab_may_close_itself(
+    env: CheckedEnv, pages_server: StaticServer
+) -> None:
+    page = env.reset(pages_server.url("popups.html"))
+    scripted = env.step(f"click [{element(page, 'button', 'Open with script').id}]")
+    assert scripted.ok and scripted.snapshot.text.startswith("Tab 0 (current): Popups | Tab 1: Popups\n\n")
+    linked = env.step(f"click [{element(scripted.snapshot, 'link', 'Open in a new tab').id}]")
+    assert linked.snapshot.text.startswith(
+        "Tab 0 (current): Popups | Tab 1: Popups | Tab 2: Repeated text\n\n"
+    )
+    assert linked.snapshot.url == page.url  # the new tabs stay in the background, as in WebArena
+    opened = env.step("tab_focus [1]").snapshot  # opened by script, so its script may close it
+    assert opened.url == pages_server.url("popups.html?opened")
+    closed = env.step(f"click [{element(opened, 'button', 'Close this tab').id}]")
+    assert closed.ok  # the current tab is gone: the last tab becomes current (WebArena's close_tab)
+    assert closed.snapshot.text.startswith("Tab 0: Popups | Tab 1 (current): Repeated text\n\n")

@@ -9,8 +9,12 @@ from __future__ import annotations
 
 import re
 
+import pytest
+
 from browser_env import StaticServer
 from tests.browser.conftest import CheckedEnv
+
+pytestmark = pytest.mark.browser
 
 IGNORED = ("focusable", "editable", "readonly", "level", "settable", "multiline", "invalid", "url")
 

@@ -17,6 +17,8 @@ from browser_env.miniwob import EPISODE_MAX_TIME_MS, MiniWoBTask, list_tasks
 from common.observation import Element, Observation
 from tests.browser.conftest import CheckedEnv
 
+pytestmark = pytest.mark.browser
+
 Plan = Callable[[str, Observation], list[str]]
 SEEDS = (1, 2)
 
