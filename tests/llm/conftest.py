@@ -42,3 +42,20 @@ def messages() -> list[dict[str, str]]:
 @pytest.fixture
 def anyio_backend() -> str:
     return "asyncio"
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _one_torch_thread():
+    """Run torch single-threaded here unless OMP_NUM_THREADS says otherwise.
+
+    The test machines share two cores between many parallel jobs; oversubscribed OpenMP threads
+    spin-wait, which made one SmolLM2 decode step 16x slower (1.3 s of CPU against 0.08 s) when
+    measured under that load. Restored after the session.
+    """
+    import torch
+
+    before = torch.get_num_threads()
+    if "OMP_NUM_THREADS" not in os.environ:
+        torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
