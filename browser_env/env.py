@@ -47,10 +47,13 @@ _PAGE_SIGNALS_SCRIPT = """(() => {
     }
   }, true);
 })();"""
+# Read and clear: a navigation that was refused (answered 204) leaves the document in place, and
+# its beforeunload flag must not make the next action wait for a navigation again.
 _READ_PAGE_SIGNALS = """() => new Promise(resolve => setTimeout(() => {
-  const popups = window.__websynthPopups || 0;
+  const signals = [window.__websynthLeaving === true, window.__websynthPopups || 0];
+  window.__websynthLeaving = false;
   window.__websynthPopups = 0;
-  resolve([window.__websynthLeaving === true, popups]);
+  resolve(signals);
 }, 0))"""
 _NO_REQUEST_GRACE_S = 2.0
 _SCROLL_JS = {
@@ -144,6 +147,7 @@ class BrowserEnv:
         """Close everything, open a fresh context (no cookies or storage) and one tab at ``url``."""
         self.close()
         self.refused = []
+        self._refused_navigations = set()
         context = self.browser.new_context(
             viewport={"width": self.config.viewport_width, "height": self.config.viewport_height},
             device_scale_factor=1,

@@ -13,6 +13,7 @@ from contextlib import ExitStack
 from pathlib import Path
 
 import typer
+from playwright.sync_api import Error as PlaywrightError
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
@@ -126,7 +127,12 @@ def collect_command(
                 bar, advance=1, episode=event.episode + 1, stored=s.stored, dup=s.duplicates, failed=s.failed
             )
 
-        run_id, stats = collect(env, store, config, on_step=on_step)
+        try:
+            run_id, stats = collect(env, store, config, on_step=on_step)
+        except PlaywrightError as exc:  # the run is recorded as failed, with this message
+            progress.stop()
+            console.print(f"[red]error:[/red] collection failed: {str(exc).strip().splitlines()[0]}")
+            raise typer.Exit(1) from None
         progress.stop()
         console.print(
             f"run {run_id}: {stats.steps} steps, {stats.stored} new transitions, "

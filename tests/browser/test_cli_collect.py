@@ -7,9 +7,11 @@ per thread, and the command starts its own.
 from __future__ import annotations
 
 import re
+import socket
 from pathlib import Path
 
 import pytest
+from sqlalchemy import select
 from typer.testing import CliRunner
 
 from cli.main import app
@@ -34,6 +36,25 @@ def test_collect_command_runs_on_the_example_site(pg_url: str, tmp_path: Path) -
     finally:
         engine.dispose()
     assert len(load_jsonl(out)) == stored > 0
+
+
+def test_collect_command_records_a_failed_run_when_the_site_is_down(pg_url: str) -> None:
+    with socket.socket() as sock:  # a port nobody listens on
+        sock.bind(("127.0.0.1", 0))
+        url = f"http://127.0.0.1:{sock.getsockname()[1]}/"
+    result = CliRunner().invoke(
+        app, ["collect", url, "--episodes", "1", "--steps", "2", "--database-url", pg_url]
+    )
+    assert result.exit_code == 1
+    assert "collection failed: Page.goto: net::ERR_CONNECTION_REFUSED" in result.output
+    engine = make_engine(pg_url)
+    try:
+        with session_factory(engine)() as session:
+            (run,) = session.execute(select(CollectionRun)).scalars().all()
+            assert run.status == "failed" and "ERR_CONNECTION_REFUSED" in run.stats["error"]
+            assert run.stats["steps"] == 0 and run.finished_at is not None
+    finally:
+        engine.dispose()
 
 
 @pytest.mark.parametrize(

@@ -145,6 +145,8 @@ def test_navigation_outside_the_allowlist_is_refused_and_recorded(
     assert not link.ok and link.error is not None and "blocked.invalid" in link.error
     assert link.snapshot.url == page.url and link.snapshot.observation.title == "Actions"  # page kept
     assert [(r.url, r.navigation) for r in link.refused] == [("http://blocked.invalid/page", True)]
+    # The refused link fired beforeunload in a page that stays: its navigation signal is cleared.
+    assert env.page.evaluate("window.__websynthLeaving") is False
     local = env.step("goto [file:///etc/passwd]")
     assert not local.ok and local.error is not None and "scheme 'file' is not allowed" in local.error
     assert [r.url for r in env.refused] == [
