@@ -20,11 +20,15 @@ from contextlib import AbstractAsyncContextManager, asynccontextmanager
 from dataclasses import dataclass, field
 from typing import Any
 
+from redis.asyncio import Redis
 from sqlalchemy import Engine
 from sqlalchemy.orm import Session, sessionmaker
 
+from common.cache import RedisPageCache
 from common.db import JobStatus, make_engine, session_factory
 from common.settings import Settings
+from services.policy.client import PolicyClient
+from services.reward.client import RewardClient
 from services.search.adapters import CallLog, ServiceReflector, http_models, role_models
 from services.search.mcts import (
     MCTSConfig,
@@ -39,6 +43,7 @@ from services.search.mcts import (
 )
 from services.search.store import ClaimedJob, ClaimRefused, IterationWrite, JobStore, LeaseLost
 from services.search.trajectories import ExtractionConfig, Reflector, extract, step_messages
+from services.world_model.client import WorldModelClient
 
 log = logging.getLogger(__name__)
 
@@ -80,6 +85,7 @@ class RunResult:
     new_nodes: int = 0
     wall_s: float = 0.0  # the search loop, database writes included
     model_wait_s: float = 0.0  # the part of wall_s spent waiting for model calls
+    db_write_s: float = 0.0  # the part of wall_s spent committing iterations
     extraction_s: float = 0.0
     notes: list[str] = field(default_factory=list)
 
@@ -161,10 +167,11 @@ async def _search(
     progress = _progress(claim, tree)
     started = time.perf_counter()
     wait_at_start = calls.wait_s
+    cancel_requested = store.cancel_requested(claim.id)
     try:
         while True:
             progress.elapsed_s = claim.search_time_s + (time.perf_counter() - started)
-            if store.cancel_requested(claim.id):
+            if cancel_requested:
                 return StopReason.CANCELLED
             stop = check_budget(progress, config)
             if stop is not None:
@@ -177,7 +184,8 @@ async def _search(
             progress.goals += report.goals
             progress.cache_hits += report.cache_hits
             progress.cache_misses += report.cache_misses
-            store.save_iteration(
+            write_started = time.perf_counter()
+            cancel_requested = store.save_iteration(
                 claim.id,
                 claim.lease,
                 IterationWrite(
@@ -188,6 +196,7 @@ async def _search(
                     calls=calls.drain(),
                 ),
             )
+            result.db_write_s += time.perf_counter() - write_started
             result.iterations_run += 1
             result.expanded_nodes += 1
             result.new_nodes += len(report.new_nodes)
@@ -228,12 +237,6 @@ async def world_model_identity(client: Any, settings: Settings) -> str:
 
 def http_environment(settings: Settings, sessions: sessionmaker[Session] | None = None) -> RunnerEnvironment:
     """The production environment: the model services over HTTP, the page cache in Redis."""
-    from redis.asyncio import Redis
-
-    from common.cache import RedisPageCache
-    from services.policy.client import PolicyClient
-    from services.reward.client import RewardClient
-    from services.world_model.client import WorldModelClient
 
     @asynccontextmanager
     async def open_kit(claim: ClaimedJob, calls: CallLog) -> AsyncIterator[JobKit]:

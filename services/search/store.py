@@ -11,6 +11,11 @@ Two guarantees make a redelivered job safe:
   dead but is still running (a network partition, a broker timeout) finds its lease gone at its
   next commit and stops, instead of writing a second copy of the tree. ``UNIQUE(job_id,
   node_index)`` backs this up at the database level.
+
+On Postgres an iteration's commit does not wait for its WAL flush (``synchronous_commit = off``
+for that transaction only): a database crash may lose the last few iterations, never part of one,
+and the resumed job re-runs them exactly as after a worker crash. The job's final commit (status,
+trajectories) is durable as usual.
 """
 
 from __future__ import annotations
@@ -19,7 +24,7 @@ import logging
 from dataclasses import dataclass, field
 from typing import Any
 
-from sqlalchemy import bindparam, delete, insert, select, update
+from sqlalchemy import bindparam, delete, insert, select, text, update
 from sqlalchemy.orm import Session, sessionmaker
 
 from common.db import CallOutcome, Job, JobStatus, ModelCall, Node, Trajectory, transaction
@@ -86,6 +91,10 @@ _MUTABLE = (
     "action", "reasoning", "observation", "url", "score", "reason", "reward_value", "value", "visits",
     "terminal", "terminal_reason", "expanded", "unexpandable_reason",
 )  # fmt: skip
+
+
+# What backpropagation and expansion change on a node that is already stored (pages never change).
+_UPDATED = ("value", "visits", "terminal", "terminal_reason", "expanded", "unexpandable_reason")
 
 
 def node_row(job_id: str, node: TreeNode) -> dict[str, Any]:
@@ -168,12 +177,18 @@ class JobStore:
 
     # --- writes -----------------------------------------------------------------------------------
 
-    def save_iteration(self, job_id: str, lease: int, write: IterationWrite) -> None:
-        """Commit one iteration, or nothing (``LeaseLost`` when another delivery owns the job)."""
+    def save_iteration(self, job_id: str, lease: int, write: IterationWrite) -> bool:
+        """Commit one iteration, or nothing (``LeaseLost`` when another delivery owns the job).
+
+        Returns the job's ``cancel_requested`` flag as of this commit, which saves the loop a
+        round trip per iteration.
+        """
         report = write.report
         usage = report.usage
         failures = sum(1 for c in write.calls if c.outcome != CallOutcome.OK)
         with transaction(self.sessions) as session:
+            if session.get_bind().dialect.name == "postgresql":
+                session.execute(text("SET LOCAL synchronous_commit = off"))
             result = session.execute(
                 update(Job)
                 .where(Job.id == job_id, Job.attempts == lease, Job.iterations == report.iteration)
@@ -190,14 +205,17 @@ class JobStore:
                     model_failures=Job.model_failures + failures,
                     updated_at=utcnow(),
                 )
+                .returning(Job.cancel_requested)
                 .execution_options(synchronize_session=False)
             )
-            if result.rowcount != 1:
+            cancel_requested = result.scalar_one_or_none()
+            if cancel_requested is None:
                 raise LeaseLost(f"job {job_id}: lease {lease} lost before iteration {report.iteration}")
             if report.new_nodes:
                 session.execute(insert(Node), [node_row(job_id, n) for n in report.new_nodes])
             self._update_nodes(session, job_id, report.updated_nodes)
             self._add_calls(session, job_id, report.iteration, write.calls)
+        return bool(cancel_requested)
 
     def finish(
         self,
@@ -258,12 +276,12 @@ class JobStore:
         stmt = (
             table.update()
             .where(table.c.job_id == bindparam("b_job_id"), table.c.node_index == bindparam("b_node_index"))
-            .values({name: bindparam(f"b_{name}") for name in (*_MUTABLE, "updated_at")})
+            .values({name: bindparam(f"b_{name}") for name in (*_UPDATED, "updated_at")})
         )
         now = utcnow()
         params = []
         for node in nodes:
-            row = {f"b_{name}": getattr(node, name) for name in _MUTABLE}
+            row = {f"b_{name}": getattr(node, name) for name in _UPDATED}
             row.update(b_job_id=job_id, b_node_index=node.id, b_updated_at=now)
             params.append(row)
         session.connection().execute(stmt, params)

@@ -1,0 +1,195 @@
+"""How much of a search job's wall time is the engine itself, with fast and with slow models.
+
+The same job (the example site's task, same seed, same budget) runs twice through the worker's
+own runner (``run_job`` with the HTTP environment: model services over HTTP, the URL cache in
+Redis, the tree in Postgres), once against model services that answer at once and once against
+services that wait ``--latency-ms`` (50 by default) before each backend call, the way a GPU model
+would. Printed side by side: the engine's own time per expanded node (wall time minus the time
+spent waiting for model calls; selection, backpropagation, request building, cache lookups and the
+per-iteration database commit are all in it) and that time as a fraction of the wall time.
+
+The model services run on the scripted backend (the example site's replies) in threads of this
+process, each a real uvicorn server on a free port; the delay is an ``asyncio.sleep`` in front of
+the backend, so concurrent items of one batch wait together, as on a batching GPU server.
+
+    .venv/bin/python bench/search_overhead.py [--iterations 30] [--latency-ms 50] [--repeats 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import socket
+import statistics
+import sys
+import threading
+import time
+import uuid
+from contextlib import ExitStack
+from pathlib import Path
+from typing import Any
+
+import psycopg
+import redis
+import uvicorn
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from common.db.migrate import upgrade
+from common.llm.scripted import ScriptedBackend
+from common.settings import Settings
+from example_site import load_site
+from example_site import scripted as replies
+from services.policy.app import create_app as policy_app
+from services.policy.role import Policy
+from services.reward.app import create_app as reward_app
+from services.reward.role import Reward
+from services.search.jobs import JobService
+from services.search.runner import RunResult, http_environment, process_sessions, run_job
+from services.search.schemas import JobCreate
+from services.world_model.app import create_app as world_model_app
+from services.world_model.role import WorldModel
+
+
+class DelayedBackend:
+    """The scripted backend behind a fixed wait: a stand-in for a model's generation time."""
+
+    def __init__(self, inner: ScriptedBackend, delay_s: float) -> None:
+        self.inner = inner
+        self.delay_s = delay_s
+        self.name = inner.name
+        self.model = inner.model
+
+    async def generate(self, messages: list[dict[str, str]], **kwargs: Any) -> Any:
+        if self.delay_s:
+            await asyncio.sleep(self.delay_s)
+        return await self.inner.generate(messages, **kwargs)
+
+    async def aclose(self) -> None:
+        await self.inner.aclose()
+
+
+def serve(app: Any, stack: ExitStack) -> str:
+    sock = socket.socket()
+    sock.bind(("127.0.0.1", 0))
+    server = uvicorn.Server(uvicorn.Config(app, log_level="warning", lifespan="on"))
+    thread = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
+    thread.start()
+    while not server.started:
+        time.sleep(0.01)
+
+    def stop() -> None:
+        server.should_exit = True
+        thread.join(timeout=10)
+        sock.close()
+
+    stack.callback(stop)
+    return f"http://127.0.0.1:{sock.getsockname()[1]}"
+
+
+def model_services(delay_s: float, stack: ExitStack) -> dict[str, str]:
+    base = Settings()
+    base.world_model.llm.max_tokens = 100_000
+
+    def backend(fn: Any) -> DelayedBackend:
+        return DelayedBackend(ScriptedBackend(fn), delay_s)
+
+    return {
+        "policy": serve(policy_app(Policy(backend(replies.policy), base.policy), base.policy), stack),
+        "world_model": serve(
+            world_model_app(WorldModel(backend(replies.world_model), base.world_model), base.world_model),
+            stack,
+        ),
+        "reward": serve(reward_app(Reward(backend(replies.reward), base.reward), base.reward), stack),
+    }
+
+
+def fresh_database(admin_url: str, base_url: str, stack: ExitStack) -> str:
+    name = f"websynth_bench_{uuid.uuid4().hex[:10]}"
+    with psycopg.connect(admin_url, autocommit=True) as conn:
+        conn.execute(f'CREATE DATABASE "{name}"')
+
+    def drop() -> None:
+        with psycopg.connect(admin_url, autocommit=True) as conn:
+            conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+
+    stack.callback(drop)
+    url = f"{base_url}/{name}"
+    upgrade(url)
+    return url
+
+
+def run_once(db_url: str, redis_url: str, delay_s: float, iterations: int, seed: int) -> RunResult:
+    namespace = f"websynth_bench_{uuid.uuid4().hex[:10]}"
+    with ExitStack() as stack:
+        urls = model_services(delay_s, stack)
+        settings = Settings(
+            database_url=db_url, redis_url=redis_url,
+            policy={"url": urls["policy"]}, world_model={"url": urls["world_model"]},
+            reward={"url": urls["reward"]}, search={"cache_namespace": namespace},
+        )  # fmt: skip
+        sessions = process_sessions(db_url)
+        site = load_site()
+        config = site.task_config()
+        job = JobService(sessions, settings, enqueue=lambda _job_id: None).submit(
+            JobCreate(objective=config["intent"], start_url=config["start_url"], observation=config["state"],
+                      iterations=iterations, seed=seed)
+        )
+        env = http_environment(settings, sessions)
+        env.extract = None  # the search loop only: extraction runs once per job, after it
+        result = asyncio.run(run_job(job.id, env, worker_id="bench"))
+        client = redis.Redis.from_url(redis_url)
+        keys = list(client.scan_iter(match=f"{namespace}:*"))
+        if keys:
+            client.unlink(*keys)
+        client.close()
+    if result.status != "succeeded":
+        raise SystemExit(f"the benchmark job did not succeed: {result}")
+    return result
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--iterations", type=int, default=30)
+    parser.add_argument("--latency-ms", type=float, default=50.0)
+    parser.add_argument("--repeats", type=int, default=3, help="runs per latency; the median is printed")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--pg-admin", default="postgresql://postgres@127.0.0.1:5432/test")
+    parser.add_argument("--pg-base", default="postgresql+psycopg://postgres@127.0.0.1:5432")
+    parser.add_argument("--redis-url", default="redis://127.0.0.1:6379/0")
+    args = parser.parse_args()
+
+    latencies = [0.0, args.latency_ms]
+    results: dict[float, list[RunResult]] = {ms: [] for ms in latencies}
+    with ExitStack() as stack:
+        db_url = fresh_database(args.pg_admin, args.pg_base, stack)
+        run_once(db_url, args.redis_url, 0.0, 3, args.seed)  # warm-up: connections, compiled statements
+        for _ in range(args.repeats):
+            for ms in latencies:  # interleaved, so drift on a shared machine hits both alike
+                results[ms].append(run_once(db_url, args.redis_url, ms / 1000, args.iterations, args.seed))
+
+    def median(ms: float, fn: Any) -> float:
+        return statistics.median(fn(r) for r in results[ms])
+
+    rows = [
+        ("expanded nodes per run", lambda r: r.expanded_nodes, "{:.0f}"),
+        ("new nodes per run", lambda r: r.new_nodes, "{:.0f}"),
+        ("wall time (s)", lambda r: r.wall_s, "{:.3f}"),
+        ("waiting for models (s)", lambda r: r.model_wait_s, "{:.3f}"),
+        ("database commits (s)", lambda r: r.db_write_s, "{:.3f}"),
+        ("engine ms per expanded node", lambda r: 1000 * r.engine_s / max(r.expanded_nodes, 1), "{:.2f}"),
+        ("  of which db commit ms", lambda r: 1000 * r.db_write_s / max(r.expanded_nodes, 1), "{:.2f}"),
+        ("engine share of wall time", lambda r: r.engine_s / r.wall_s, "{:.1%}"),
+    ]
+    header = [f"{ms:g} ms model latency" for ms in latencies]
+    print(f"search overhead: {args.iterations} iterations, seed {args.seed}, median of {args.repeats} runs "
+          "(Postgres, Redis cache, model services over HTTP)")
+    print(f"{'':32}" + "".join(f"{h:>24}" for h in header))
+    for label, fn, fmt in rows:
+        print(f"{label:32}" + "".join(f"{fmt.format(median(ms, fn)):>24}" for ms in latencies))
+
+
+if __name__ == "__main__":
+    main()
