@@ -32,6 +32,8 @@ from common.settings import Settings, get_settings
 log = logging.getLogger(__name__)
 
 TASK_NAME = "websynth.search.run_job"
+INFRA_RETRIES = 5  # retries of a job whose database was unreachable
+INFRA_RETRY_DELAY_S = 30
 
 
 def make_celery(settings: Settings) -> Celery:
@@ -70,18 +72,23 @@ def _fresh_process(**_: Any) -> None:
     reset_process_state()
 
 
-@app.task(bind=True, name=TASK_NAME, acks_late=True, reject_on_worker_lost=True)
+@app.task(bind=True, name=TASK_NAME, acks_late=True, reject_on_worker_lost=True, max_retries=INFRA_RETRIES)
 def run_job_task(self: Task, job_id: str) -> dict[str, Any]:
-    """Run (or resume) one job to its end; never raises, so a bad job never takes the worker down."""
+    """Run (or resume) one job to its end.
+
+    A job's own problems (bad settings, failing models, a bug in the search) are recorded on the
+    job by ``run_job`` and end the task normally. What escapes ``run_job`` is the database itself
+    failing (it could not even record the error): the task is retried later and the job resumes.
+    """
     from services.search.runner import run_job, worker_environment
 
     redelivered = bool((self.request.delivery_info or {}).get("redelivered"))
     worker_id = f"{self.request.hostname}:{self.request.id}"
     try:
         result = asyncio.run(run_job(job_id, worker_environment(settings), worker_id=worker_id))
-    except Exception:  # run_job records its own failures; this is the last line of defence
-        log.exception("job %s: the runner itself failed", job_id)
-        return {"job_id": job_id, "status": "error", "redelivered": redelivered}
+    except Exception as exc:
+        log.exception("job %s: could not run or record it; retrying", job_id)
+        raise self.retry(exc=exc, countdown=INFRA_RETRY_DELAY_S) from exc
     return {"job_id": job_id, "status": result.status, "stop_reason": result.stop_reason,
             "iterations_run": result.iterations_run, "redelivered": redelivered}
 

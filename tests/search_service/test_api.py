@@ -176,3 +176,13 @@ def test_list_filters_by_status_and_pages_through_jobs(client: TestClient, site:
     assert client.get("/v1/jobs", params={"limit": 0}).status_code == 422
     again = client.post(f"/v1/jobs/{ids[0]}/cancel")
     assert again.status_code == 409 and "already finished (cancelled)" in again.json()["detail"]
+
+
+def test_unreachable_broker_is_a_503_and_the_stored_job_is_failed_not_lost(pg_url: str, site: Site) -> None:
+    settings = Settings(database_url=pg_url, broker_url="amqp://guest:guest@127.0.0.1:1//")
+    with TestClient(create_app(settings)) as client:
+        answer = client.post("/v1/jobs", json=job_body(site))
+        assert answer.status_code == 503
+        assert "stored but could not be queued" in answer.json()["detail"]
+        jobs = client.get("/v1/jobs", params={"status": "failed"}).json()["items"]
+    assert len(jobs) == 1 and jobs[0]["error"].startswith("could not be queued")
