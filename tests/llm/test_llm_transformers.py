@@ -18,15 +18,38 @@ async def test_n_completions_come_from_one_batched_generate(tiny_backend, messag
     real_generate = tiny_backend.network.generate
 
     def counting_generate(**kwargs):
-        calls.append(kwargs)
+        calls.append({"rows": kwargs["input_ids"].shape[0], "cached": kwargs["cache"].get_seq_length()})
         return real_generate(**kwargs)
 
     monkeypatch.setattr(tiny_backend.network, "generate", counting_generate)
     generation = await tiny_backend.generate(messages, n=4, max_tokens=8, seed=3)
     assert len(generation.completions) == 4
-    assert len(calls) == 1
-    assert calls[0]["num_return_sequences"] == 4
-    assert calls[0]["do_sample"] is True
+    # one generate of 4 rows, continuing from one prefill of all prompt tokens but the last
+    assert calls == [{"rows": 4, "cached": generation.prompt_tokens - 1}]
+
+
+async def test_shared_prefill_samples_what_num_return_sequences_samples(tiny_backend, messages) -> None:
+    import torch
+
+    generation = await tiny_backend.generate(messages, n=3, max_tokens=10, seed=17)
+    tokenizer = tiny_backend.tokenizer
+    prompt = tokenizer.apply_chat_template(messages, tokenize=False, add_generation_prompt=True)
+    encoded = tokenizer(prompt, return_tensors="pt", add_special_tokens=False)
+    torch.manual_seed(17)
+    with torch.inference_mode():
+        plain = tiny_backend.network.generate(
+            **encoded,
+            do_sample=True,
+            num_return_sequences=3,
+            max_new_tokens=10,
+            top_k=0,
+            top_p=1.0,
+            eos_token_id=tiny_backend.end_ids,
+            pad_token_id=tiny_backend.pad_id,
+        )
+    prompt_len = encoded["input_ids"].shape[1]
+    expected = [c.text for c in map(tiny_backend._completion, plain[:, prompt_len:].tolist(), [None] * 3)]
+    assert generation.texts == expected
 
 
 async def test_same_seed_same_texts_other_seed_other_texts(tiny_backend, messages) -> None:
@@ -144,6 +167,8 @@ async def test_peft_adapter_changes_the_output(tiny_checkpoint, tiny_backend, me
     plain = await tiny_backend.generate(messages, max_tokens=12, temperature=0.0)
     with_adapter = await adapted.generate(messages, max_tokens=12, temperature=0.0)
     assert with_adapter.texts != plain.texts
+    sampled = await adapted.generate(messages, n=2, max_tokens=6, seed=1)  # the shared-prefill path
+    assert len(sampled.completions) == 2 and sampled.completion_tokens >= 2
 
 
 def test_missing_checkpoint_gguf_or_adapter_fail_clearly(tiny_checkpoint, tmp_path) -> None:
