@@ -1,21 +1,28 @@
 """Time per ``observe()`` and per ``step()`` of the browser environment, median of many runs.
 
-Run: ``.venv/bin/python -m bench.browser_env [--reps 60]`` (as a module: run as a file, the script's
-own name would shadow the ``browser_env`` package). Two sites: the example site served on
-loopback (a Magento-like shop page) and the MiniWoB++ tasks ``click-button`` and ``enter-text``.
-``step()`` includes the observation of the page it leads to, as WebArena's ``env.step`` does, so
-each step row also shows its ratio to ``observe()`` alone. The last rows compare our observation
-with WebArena's processor, which also measures every node's bounding box over CDP when it
-observes (two calls per node); we measure a box only when an action needs it.
+Two sites: the example site served on loopback (a Magento-like shop page) and the MiniWoB++ tasks
+``click-button`` and ``enter-text``. ``step()`` includes the observation of the page it leads to,
+as WebArena's ``env.step`` does, so each step row also shows its ratio to ``observe()`` alone. The
+last example-site row is our observation plus WebArena's per-node bounds pass (its processor
+measures every node's box over CDP when it observes, two calls per node; we measure a box only
+when an action needs one).
+
+    .venv/bin/python bench/browser_env.py [--reps 60]
 """
 
 from __future__ import annotations
 
 import argparse
 import statistics
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
+
+if __name__ == "__main__" and not __package__:
+    # Run as a file, this script's folder comes first on sys.path and its own name would shadow
+    # the browser_env package it measures.
+    sys.path[0] = str(Path(__file__).resolve().parents[1])
 
 from browser_env import BrowserEnv, EnvConfig, StaticServer, StepResult
 from browser_env.launch import launch_chromium
