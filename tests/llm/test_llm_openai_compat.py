@@ -2,6 +2,13 @@
 
 from __future__ import annotations
 
+import json
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
 import httpx
 import openai
 import pytest
@@ -10,6 +17,7 @@ from common.llm import LLMError, ScriptedBackend
 from services.openai_compat import create_app
 from tests.helpers.servers import running_server
 
+ROOT = Path(__file__).resolve().parents[2]
 CHOICES = ["click [12]", "go_back", "scroll [down]"]
 
 
@@ -190,3 +198,40 @@ async def test_max_completion_tokens_is_read_and_unknown_fields_are_ignored(
     direct = await tiny_backend.generate(messages, max_tokens=3, temperature=0)
     assert response.json()["choices"][0]["message"]["content"] == direct.texts[0]
     assert response.json()["usage"]["completion_tokens"] == direct.completion_tokens
+
+
+def test_serve_runs_a_real_uvicorn_process_from_settings(tmp_path) -> None:
+    """``serve`` (what ``websynth serve openai`` calls) in its own process, called over HTTP."""
+    script = tmp_path / "replies.json"
+    script.write_text(json.dumps({"replies": ["click [12]", "go_back"]}))
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    code = (
+        "from common.settings import BackendSettings\n"
+        "from services.openai_compat import serve\n"
+        f"serve(BackendSettings(backend='scripted', model='demo', script={str(script)!r}), port={port}, "
+        "log_level='warning')\n"
+    )
+    process = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT)
+    try:
+        url = f"http://127.0.0.1:{port}"
+        deadline = time.monotonic() + 30
+        while True:
+            try:
+                health = httpx.get(f"{url}/healthz", timeout=1).json()
+                break
+            except httpx.TransportError:
+                assert process.poll() is None, "the server process exited"
+                assert time.monotonic() < deadline, "the server did not start"
+                time.sleep(0.1)
+        sdk = openai.OpenAI(base_url=f"{url}/v1", api_key="EMPTY", max_retries=0)
+        response = sdk.chat.completions.create(
+            model="demo", messages=[{"role": "user", "content": "hi"}], n=2
+        )
+    finally:
+        process.terminate()
+        process.wait(timeout=10)
+    assert health == {"status": "ok", "backend": "scripted", "model": "demo"}
+    assert [c.message.content for c in response.choices] == ["click [12]", "go_back"]
+    assert response.usage.completion_tokens == 3
