@@ -78,7 +78,7 @@ def test_collector_stores_each_distinct_transition_once_and_counts_repeats(
         assert parse_observation(row.observation_before).render() == row.observation_before
         assert parse_observation(row.observation_after).elements
         assert str(parse_action(row.action)) == row.action
-        assert row.duration_s > 0 and row.screenshot_before is None
+        assert row.duration_s > 0 and row.screenshot_before is None and row.created_at is not None
 
     # The same seed explores the same way: every transition is a repeat, none is stored again.
     again_id, again = collect(site_env, store, config)
