@@ -18,6 +18,7 @@ raises ``LLMRequestError``.
 from __future__ import annotations
 
 import asyncio
+import inspect
 import threading
 import time
 from pathlib import Path
@@ -83,6 +84,10 @@ class TransformersBackend:
         )
         self._lock = threading.Lock()
         self._trie = None
+        # transformers 5.2x renamed the KV-cache argument and output field past_key_values -> cache
+        base = network.get_base_model() if hasattr(network, "get_base_model") else network
+        forward_args = inspect.signature(base.forward).parameters
+        self._cache_key = "cache" if "cache" in forward_args else "past_key_values"
 
     async def generate(
         self,
@@ -174,9 +179,10 @@ class TransformersBackend:
         if rows == 1 or ids.shape[1] < 2:
             return {"input_ids": ids, "attention_mask": mask}
         prefill = self.network(input_ids=ids[:, :-1], attention_mask=mask[:, :-1], use_cache=True)
-        cache = prefill.cache
+        cache = prefill[self._cache_key]
         cache.batch_repeat_interleave(rows)
-        return {"input_ids": ids.repeat(rows, 1), "attention_mask": mask.repeat(rows, 1), "cache": cache}
+        repeated = {"input_ids": ids.repeat(rows, 1), "attention_mask": mask.repeat(rows, 1)}
+        return {**repeated, self._cache_key: cache}
 
     def _regex_processor(self, pattern: Any, prompt_len: int) -> Any:
         from common.llm.constraints import RegexLogitsProcessor, TokenTrie

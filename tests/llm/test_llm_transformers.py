@@ -18,7 +18,8 @@ async def test_n_completions_come_from_one_batched_generate(tiny_backend, messag
     real_generate = tiny_backend.network.generate
 
     def counting_generate(**kwargs):
-        calls.append({"rows": kwargs["input_ids"].shape[0], "cached": kwargs["cache"].get_seq_length()})
+        cache = kwargs[tiny_backend._cache_key]
+        calls.append({"rows": kwargs["input_ids"].shape[0], "cached": cache.get_seq_length()})
         return real_generate(**kwargs)
 
     monkeypatch.setattr(tiny_backend.network, "generate", counting_generate)
