@@ -28,7 +28,7 @@ from common.schemas import (
     WorldModelResponse,
 )
 from services._client import BatchItemError, ModelOutputError
-from services.roles import RoleError
+from services.roles import RoleError, RoleInputError
 from services.search.mcts import Models, NodeState, Prediction, Proposal, Score, ScoreInput
 from services.search.store import CallRecord
 
@@ -40,7 +40,9 @@ POLICY, WORLD_MODEL, REWARD, REFLECTION = "policy", "world_model", "reward", "re
 
 
 def outcome_of(exc: BaseException) -> CallOutcome:
-    """MALFORMED when a model answered with something unusable; ERROR when no answer came."""
+    """MALFORMED when a model answered with something unusable; ERROR when no (usable) answer came."""
+    if isinstance(exc, RoleInputError):  # the request was refused: not the model's doing
+        return CallOutcome.ERROR
     if isinstance(exc, RoleError | ModelOutputError | ValidationError | ValueError | TypeError):
         return CallOutcome.MALFORMED
     if isinstance(exc, BatchItemError) and exc.kind == "model_output":
@@ -82,10 +84,8 @@ async def gather_batch(
     return list(results)  # type: ignore[arg-type]
 
 
-async def _batch(
-    log: CallLog, role: str, batch: Batch[Any, Any], requests: list[Any]
-) -> tuple[list[Any], float]:
-    """Run one batch, log one call per item, and return the results with the batch's wall time."""
+async def _batch(log: CallLog, role: str, batch: Batch[Any, Any], requests: list[Any]) -> list[Any]:
+    """Run one batch and log one call per item; a whole-batch failure fails every item."""
     started = time.perf_counter()
     try:
         results = list(await batch(requests))
@@ -100,7 +100,7 @@ async def _batch(
             log.failed(role, result, elapsed)
         else:
             log.ok(role, result.usage, result.usage.latency_s or elapsed)
-    return results, elapsed
+    return results
 
 
 class ServiceProposer:
@@ -153,7 +153,7 @@ class ServicePredictor:
             )
             for j, action in enumerate(actions)
         ]
-        results, _ = await _batch(self._log, WORLD_MODEL, self._batch, requests)
+        results = await _batch(self._log, WORLD_MODEL, self._batch, requests)
         return [
             r if isinstance(r, Exception) else Prediction(observation=r.observation, url=r.url, usage=r.usage)
             for r in results
@@ -170,15 +170,17 @@ class ServiceScorer:
     async def score(self, objective: str, items: list[ScoreInput]) -> list[Score | Exception]:
         requests = [
             RewardRequest(
-                objective=objective, trajectory=item.trajectory, observation=item.observation, url=item.url,
+                objective=objective,
+                trajectory=item.trajectory,
+                observation=item.observation,
+                url=item.url,
                 seed=item.seed,
             )
             for item in items
         ]
-        results, _ = await _batch(self._log, REWARD, self._batch, requests)
+        results = await _batch(self._log, REWARD, self._batch, requests)
         return [
-            r if isinstance(r, Exception) else Score(r.score, r.reason, r.value, r.usage)
-            for r in results
+            r if isinstance(r, Exception) else Score(r.score, r.reason, r.value, r.usage) for r in results
         ]
 
 

@@ -100,24 +100,39 @@ def create_app(settings: Settings | None = None, service: JobService | None = No
     def prometheus() -> Response:
         return Response(metrics.render(), media_type=CONTENT_TYPE_LATEST)
 
-    @app.post("/v1/jobs", status_code=201, dependencies=auth, responses=ERRORS, tags=["jobs"],
-              summary="Submit one search job")
+    @app.post(
+        "/v1/jobs",
+        status_code=201,
+        dependencies=auth,
+        responses=ERRORS,
+        tags=["jobs"],
+        summary="Submit one search job",
+    )
     def submit(request: JobCreate) -> JobSummary:
         job = service.submit(request)
         submitted.inc()
         return job
 
     @app.post(
-        "/v1/jobs/bulk", status_code=201, dependencies=auth, responses=ERRORS, tags=["jobs"],
+        "/v1/jobs/bulk",
+        status_code=201,
+        dependencies=auth,
+        responses=ERRORS,
+        tags=["jobs"],
         summary="Submit one job per config of a WebArena task-config file",
         description="The body is the file itself: a JSON list of configs, one config, or JSON Lines. "
         "Each config needs `intent` (or `intents`), `start_url` and the start page in `state`; a "
         "config without them is listed in `rejected` with its reason. Query parameters set the "
         "budgets of every job.",
-        openapi_extra={"requestBody": {"required": True, "content": {
-            "application/json": {"schema": {"type": "array", "items": {"type": "object"}}},
-            JSONL: {"schema": {"type": "string"}},
-        }}},
+        openapi_extra={
+            "requestBody": {
+                "required": True,
+                "content": {
+                    "application/json": {"schema": {"type": "array", "items": {"type": "object"}}},
+                    JSONL: {"schema": {"type": "string"}},
+                },
+            }
+        },
     )
     async def submit_bulk(request: Request, options: Annotated[SearchOptions, Query()]) -> BulkResult:
         body = await request.body()
@@ -138,36 +153,68 @@ def create_app(settings: Settings | None = None, service: JobService | None = No
     ) -> JobPage:
         return service.list_jobs(status=status, task_id=task_id, limit=limit, offset=offset)
 
-    @app.get("/v1/jobs/{job_id}", dependencies=auth, responses=ERRORS, tags=["jobs"],
-             summary="One job with its progress and cost")
+    @app.get(
+        "/v1/jobs/{job_id}",
+        dependencies=auth,
+        responses=ERRORS,
+        tags=["jobs"],
+        summary="One job with its progress and cost",
+    )
     def get_job(job_id: str) -> JobDetail:
         return service.get(job_id)
 
-    @app.post("/v1/jobs/{job_id}/cancel", dependencies=auth, responses=ERRORS, tags=["jobs"],
-              summary="Cancel a job (a running one stops after its current iteration)")
+    @app.post(
+        "/v1/jobs/{job_id}/cancel",
+        dependencies=auth,
+        responses=ERRORS,
+        tags=["jobs"],
+        summary="Cancel a job (a running one stops after its current iteration)",
+    )
     def cancel(job_id: str) -> JobDetail:
         return service.cancel(job_id)
 
-    @app.get("/v1/jobs/{job_id}/tree", dependencies=auth, responses=ERRORS, tags=["results"],
-             summary="The job's search tree")
+    @app.get(
+        "/v1/jobs/{job_id}/tree",
+        dependencies=auth,
+        responses=ERRORS,
+        tags=["results"],
+        summary="The job's search tree",
+    )
     def tree(job_id: str) -> TreeView:
         return service.tree(job_id)
 
-    @app.get("/v1/jobs/{job_id}/trajectories", dependencies=auth, responses=ERRORS, tags=["results"],
-             summary="The valuable and rollback trajectories extracted from the tree")
+    @app.get(
+        "/v1/jobs/{job_id}/trajectories",
+        dependencies=auth,
+        responses=ERRORS,
+        tags=["results"],
+        summary="The valuable and rollback trajectories extracted from the tree",
+    )
     def trajectories(job_id: str, kind: TrajectoryKindName | None = None) -> TrajectoryList:
         return service.trajectories(job_id, kind)
 
-    @app.get("/v1/jobs/{job_id}/export.jsonl", dependencies=auth, responses=ERRORS, tags=["results"],
-             response_class=StreamingResponse, summary="One job's trajectories as SFT JSON Lines")
+    @app.get(
+        "/v1/jobs/{job_id}/export.jsonl",
+        dependencies=auth,
+        responses=ERRORS,
+        tags=["results"],
+        response_class=StreamingResponse,
+        summary="One job's trajectories as SFT JSON Lines",
+    )
     def export_job(
         job_id: str, kind: TrajectoryKindName | None = None, min_value: float | None = None
     ) -> StreamingResponse:
         lines = service.export_lines(job_id=job_id, kind=kind, min_value=min_value)
         return StreamingResponse(lines, media_type=JSONL)
 
-    @app.get("/v1/export.jsonl", dependencies=auth, responses=ERRORS, tags=["results"],
-             response_class=StreamingResponse, summary="SFT JSON Lines over all matching jobs")
+    @app.get(
+        "/v1/export.jsonl",
+        dependencies=auth,
+        responses=ERRORS,
+        tags=["results"],
+        response_class=StreamingResponse,
+        summary="SFT JSON Lines over all matching jobs",
+    )
     def export_all(
         kind: TrajectoryKindName | None = None,
         status: JobStatusName | None = None,
@@ -178,8 +225,9 @@ def create_app(settings: Settings | None = None, service: JobService | None = No
         return StreamingResponse(lines, media_type=JSONL)
 
     app.add_middleware(BodySizeLimitMiddleware, max_bytes=MAX_BODY_BYTES)
-    app.add_middleware(MetricsMiddleware, metrics=metrics,
-                       paths=lambda: {getattr(r, "path", "") for r in app.router.routes})
+    app.add_middleware(
+        MetricsMiddleware, metrics=metrics, paths=lambda: {getattr(r, "path", "") for r in app.router.routes}
+    )
     return app
 
 

@@ -130,13 +130,15 @@ async def run_job(job_id: str, env: RunnerEnvironment, *, worker_id: str = "loca
             trajectories = None
             if stop != StopReason.CANCELLED and env.extract is not None:
                 started = time.perf_counter()
-                threshold = float(claim.settings.get("trajectory_threshold",
-                                                     env.settings.search.trajectory_threshold))
+                threshold = float(
+                    claim.settings.get("trajectory_threshold", env.settings.search.trajectory_threshold)
+                )
                 trajectories = await env.extract(tree, claim, kit, threshold)
                 result.extraction_s = time.perf_counter() - started
         status = JobStatus.CANCELLED if stop == StopReason.CANCELLED else JobStatus.SUCCEEDED
-        env.store.finish(job_id, claim.lease, status, stop.value, trajectories=trajectories,
-                         calls=calls.drain())
+        env.store.finish(
+            job_id, claim.lease, status, stop.value, trajectories=trajectories, calls=calls.drain()
+        )
         result.status, result.stop_reason = status.value, stop.value
     except LeaseLost as exc:
         log.warning("%s; this delivery stops without writing", exc)
@@ -297,8 +299,9 @@ def local_environment(
             reflector=ServiceReflector(reward.reflect, calls),
         )
 
-    return RunnerEnvironment(store=JobStore(sessions), settings=settings, open_kit=open_kit,
-                             extract=default_extractor())
+    return RunnerEnvironment(
+        store=JobStore(sessions), settings=settings, open_kit=open_kit, extract=default_extractor()
+    )
 
 
 async def extract_trajectories(
@@ -315,8 +318,11 @@ async def extract_trajectories(
             "node_path": list(traj.node_path),
             "value": traj.value,
             "messages": [
-                {"node_id": step.node_id, "action": step.action,
-                 "messages": step_messages(tree.objective, step)}
+                {
+                    "node_id": step.node_id,
+                    "action": step.action,
+                    "messages": step_messages(tree.objective, step),
+                }
                 for step in traj.steps
             ],
         }

@@ -59,9 +59,7 @@ class JobCreate(SearchOptions):
 
     objective: str = Field(min_length=1, max_length=10_000)
     start_url: str = Field(default="", max_length=10_000)
-    observation: str = Field(
-        min_length=1, description="the start page as WebArena accessibility-tree text"
-    )
+    observation: str = Field(min_length=1, description="the start page as WebArena accessibility-tree text")
     task_id: str | None = Field(default=None, max_length=128)
 
 

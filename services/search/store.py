@@ -143,9 +143,7 @@ class JobStore:
             job.status = JobStatus.RUNNING.value
             job.worker_id = worker_id
             job.started_at = job.started_at or utcnow()
-            has_root = session.scalar(
-                select(Node.id).where(Node.job_id == job_id, Node.node_index == 0)
-            )
+            has_root = session.scalar(select(Node.id).where(Node.job_id == job_id, Node.node_index == 0))
             if has_root is None:
                 root = Tree.new(job.objective, job.start_observation, job.start_url).root
                 session.execute(insert(Node), [node_row(job_id, root)])

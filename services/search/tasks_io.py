@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 from pydantic import ValidationError
@@ -64,10 +63,6 @@ def parse_task_file(body: bytes | str) -> list[Any]:
     if isinstance(data, list):
         return data
     raise TaskFileError(f"expected a list of task configs or one config object, got {type(data).__name__}")
-
-
-def read_task_file(path: str | Path) -> list[Any]:
-    return parse_task_file(Path(path).read_bytes())
 
 
 def config_jobs(configs: list[Any], options: SearchOptions) -> tuple[list[ConfigJob], list[ConfigRejection]]:

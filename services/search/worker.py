@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+from collections.abc import Callable
 from typing import Any
 
 from celery import Celery, Task
@@ -89,11 +90,16 @@ def run_job_task(self: Task, job_id: str) -> dict[str, Any]:
     except Exception as exc:
         log.exception("job %s: could not run or record it; retrying", job_id)
         raise self.retry(exc=exc, countdown=INFRA_RETRY_DELAY_S) from exc
-    return {"job_id": job_id, "status": result.status, "stop_reason": result.stop_reason,
-            "iterations_run": result.iterations_run, "redelivered": redelivered}
+    return {
+        "job_id": job_id,
+        "status": result.status,
+        "stop_reason": result.stop_reason,
+        "iterations_run": result.iterations_run,
+        "redelivered": redelivered,
+    }
 
 
-def enqueue_job(celery_app: Celery, queue: str) -> Any:
+def enqueue_job(celery_app: Celery, queue: str) -> Callable[[str], None]:
     """The ``enqueue`` callable of ``JobService``: send by task name (the API never imports the runner)."""
 
     def send(job_id: str) -> None:

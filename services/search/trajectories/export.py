@@ -51,9 +51,7 @@ def validate_record(record: dict[str, Any]) -> None:
         raise ValueError("messages must be exactly system, user, assistant")
     for m in messages:
         if set(m) != {"role", "content"} or not isinstance(m["content"], str) or not m["content"].strip():
-            raise ValueError(
-                f"{m.get('role')} message needs a non-empty string content and no other keys"
-            )
+            raise ValueError(f"{m.get('role')} message needs a non-empty string content and no other keys")
 
 
 def write_jsonl(records: Iterable[dict[str, Any]], out: IO[str]) -> int:
