@@ -135,18 +135,22 @@ class JobService:
                 for req, config in requests
             ]
             session.add_all(rows)
-        for row in rows:
+        for i, row in enumerate(rows):
             try:
                 self.enqueue(row.id)
             except Exception as exc:
-                self._fail_unqueued(row.id, exc)
-                raise QueueUnavailable(f"job {row.id} is stored but could not be queued: {exc}") from exc
+                # The broker is gone: this job and every one not yet sent are failed, not left queued.
+                unsent = [r.id for r in rows[i:]]
+                self._fail_unqueued(unsent, exc)
+                raise QueueUnavailable(
+                    f"{len(unsent)} of {len(rows)} jobs are stored but could not be queued "
+                    f"(marked failed, first {unsent[0]}): {exc}"
+                ) from exc
         return [_summary(row) for row in rows]
 
-    def _fail_unqueued(self, job_id: str, exc: Exception) -> None:
+    def _fail_unqueued(self, job_ids: list[str], exc: Exception) -> None:
         with transaction(self.sessions) as session:
-            job = session.get(Job, job_id)
-            if job is not None:
+            for job in session.scalars(select(Job).where(Job.id.in_(job_ids))):
                 job.status = JobStatus.FAILED.value
                 job.error = f"could not be queued: {exc}"
                 job.finished_at = utcnow()

@@ -81,7 +81,7 @@ class RunResult:
     status: str
     stop_reason: str | None = None
     iterations_run: int = 0
-    expanded_nodes: int = 0
+    expanded_nodes: int = 0  # iterations whose selected node got children (not unexpandable)
     new_nodes: int = 0
     wall_s: float = 0.0  # the search loop, database writes included
     model_wait_s: float = 0.0  # the part of wall_s spent waiting for model calls
@@ -200,7 +200,7 @@ async def _search(
             )
             result.db_write_s += time.perf_counter() - write_started
             result.iterations_run += 1
-            result.expanded_nodes += 1
+            result.expanded_nodes += bool(report.new_nodes)
             result.new_nodes += len(report.new_nodes)
     finally:
         result.wall_s = time.perf_counter() - started

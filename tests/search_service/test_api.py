@@ -183,6 +183,6 @@ def test_unreachable_broker_is_a_503_and_the_stored_job_is_failed_not_lost(pg_ur
     with TestClient(create_app(settings)) as client:
         answer = client.post("/v1/jobs", json=job_body(site))
         assert answer.status_code == 503
-        assert "stored but could not be queued" in answer.json()["detail"]
+        assert "1 of 1 jobs are stored but could not be queued" in answer.json()["detail"]
         jobs = client.get("/v1/jobs", params={"status": "failed"}).json()["items"]
     assert len(jobs) == 1 and jobs[0]["error"].startswith("could not be queued")
