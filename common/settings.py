@@ -60,6 +60,8 @@ class PolicySettings(ServiceSettings):
     k: int = 3  # distinct candidate actions per expansion (paper: at least 3)
     samples_per_round: int = 5
     max_rounds: int = 3
+    # constrain replies to valid actions on the page (see services/policy/constraint.py)
+    constrain_actions: bool = False
 
 
 class WorldModelSettings(ServiceSettings):

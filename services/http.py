@@ -28,7 +28,7 @@ from pydantic import BaseModel
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from common.llm import LLMBackend, LLMError
+from common.llm import LLMBackend, LLMError, LLMRequestError
 from common.schemas import BatchItemResult, BatchRequest, BatchResponse, ErrorBody, Usage
 from common.settings import ServiceSettings
 from services.roles import RoleError, RoleInputError
@@ -275,6 +275,11 @@ def install_error_handlers(app: FastAPI, metrics: ServiceMetrics) -> None:
         metrics.add_usage(exc.usage)
         return error_response(502, str(exc), "model_output")
 
+    @app.exception_handler(LLMRequestError)
+    async def on_unservable(_: Request, exc: LLMRequestError) -> JSONResponse:
+        metrics.error("unservable")
+        return error_response(422, f"the model backend cannot serve this request: {exc}", "unservable")
+
     @app.exception_handler(LLMError)
     async def on_backend_error(_: Request, exc: LLMError) -> JSONResponse:
         metrics.error("backend_unavailable")
@@ -294,6 +299,8 @@ def item_error(exc: BaseException, metrics: ServiceMetrics) -> str:
     elif isinstance(exc, RoleError):
         kind = "model_output"
         metrics.add_usage(exc.usage)
+    elif isinstance(exc, LLMRequestError):
+        kind = "unservable"
     elif isinstance(exc, LLMError):
         kind = "backend_unavailable"
     else:
@@ -306,7 +313,10 @@ def item_error(exc: BaseException, metrics: ServiceMetrics) -> str:
 ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
     401: {"model": ErrorBody, "description": "missing or wrong bearer token"},
     413: {"model": ErrorBody, "description": "body or batch too large"},
-    422: {"model": ErrorBody, "description": "the request is invalid (the detail names the field)"},
+    422: {
+        "model": ErrorBody,
+        "description": "the request is invalid (the detail names the field or problem)",
+    },
     502: {"model": ErrorBody, "description": "the model's output stayed malformed after retries"},
     503: {"model": ErrorBody, "description": "the model backend could not answer"},
 }

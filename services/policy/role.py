@@ -16,6 +16,7 @@ from common.observation import Observation
 from common.prompts.policy import reasoning_only
 from common.schemas import Candidate, PolicyRequest, PolicyResponse, Shortfall, Usage
 from common.settings import PolicySettings
+from services.policy.constraint import action_constraint
 from services.roles import (
     ParseObserver,
     RoleError,
@@ -64,6 +65,8 @@ class Policy:
             objective=req.objective, observation=req.observation, url=req.url, history=req.history
         )
         temperature = self.settings.llm.temperature if req.temperature is None else req.temperature
+        max_tokens = self.settings.llm.max_tokens
+        constraint = action_constraint(page, max_tokens) if self.settings.constrain_actions else None
         kept: dict[str, Candidate] = {}
         tally = _Tally()
         usage = Usage()
@@ -72,8 +75,9 @@ class Policy:
                 messages,
                 n=max(self.settings.samples_per_round, k),
                 temperature=temperature,
-                max_tokens=self.settings.llm.max_tokens,
+                max_tokens=max_tokens,
                 seed=attempt_seed(req.seed, round_),
+                constraint=constraint,
             )
             usage = usage + usage_of(generation)
             for text in generation.texts:

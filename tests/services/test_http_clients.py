@@ -1,0 +1,168 @@
+"""The async clients against the live services: typed results, batches in order, one error class per
+kind of failure, each carrying the server's reason."""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+
+import httpx
+import pytest
+
+from common.schemas import (
+    PolicyRequest,
+    PolicyResponse,
+    ReflectionRequest,
+    RewardRequest,
+    WorldModelRequest,
+    WorldModelResponse,
+)
+from services._client import (
+    BadRequestError,
+    BatchItemError,
+    ModelOutputError,
+    ServiceUnavailableError,
+    UnauthorizedError,
+)
+from services.policy.client import PolicyClient
+from services.reward.client import RewardClient
+from services.world_model.client import WorldModelClient
+
+
+def run(coro):
+    return asyncio.run(coro)
+
+
+def policy_request(page, **extra: object) -> PolicyRequest:
+    fields: dict = {"objective": page.objective, "observation": page.observation, "url": page.url, **extra}
+    return PolicyRequest(**fields)
+
+
+def test_policy_client_single_and_batch(policy_service, admin_page, forum_page):
+    async def go():
+        async with PolicyClient(policy_service.base_url, token=policy_service.token) as client:
+            single = await client.propose(policy_request(admin_page))
+            batch = await client.propose_batch(
+                [policy_request(forum_page), policy_request(admin_page, objective="an unscripted objective")]
+            )
+            health = await client.health()
+            return single, batch, health
+
+    single, batch, health = run(go())
+    assert isinstance(single, PolicyResponse) and len(single.candidates) == 3
+    assert isinstance(batch[0], PolicyResponse)
+    assert [c.action for c in batch[0].candidates] == [f"click [{i}]" for i in forum_page.ids[:3]]
+    assert isinstance(batch[1], BatchItemError)
+    assert batch[1].kind == "backend_unavailable" and "no scripted rule matched" in batch[1].detail
+    assert health["role"] == "policy"
+
+
+def test_world_model_client_errors_carry_the_servers_reason(world_model_service, admin_page):
+    def request(action: str, **extra: object) -> WorldModelRequest:
+        return WorldModelRequest(
+            observation=admin_page.observation, url=admin_page.url, action=action, **extra
+        )
+
+    async def go():
+        async with WorldModelClient(world_model_service.base_url, token=world_model_service.token) as client:
+            with pytest.raises(BadRequestError) as bad:
+                await client.predict(request("clik [3]"))
+            with pytest.raises(ModelOutputError) as garbage:
+                await client.predict(request("go_back", objective="GARBAGE"))
+            batch = await client.predict_batch(
+                [request("go_back", objective="GARBAGE"), request("scroll [down]")]
+            )
+        async with WorldModelClient(world_model_service.base_url, token="wrong") as intruder:
+            with pytest.raises(UnauthorizedError) as refused:
+                await intruder.predict(request("go_back"))
+        return bad.value, garbage.value, batch, refused.value
+
+    bad, garbage, batch, refused = run(go())
+    assert (bad.status, bad.kind) == (422, "invalid_input") and "unknown action 'clik'" in bad.detail
+    assert (garbage.status, garbage.kind) == (502, "model_output") and "2 attempts" in garbage.detail
+    assert isinstance(batch[0], BatchItemError) and batch[0].kind == "model_output"
+    assert isinstance(batch[1], WorldModelResponse) and batch[1].url_source == "model"
+    assert refused.status == 401 and "invalid bearer token" in refused.detail
+
+
+def test_reward_client_scores_reflects_and_batches(reward_service, admin_page, forum_page):
+    score_req = RewardRequest(objective=admin_page.objective, observation=forum_page.observation)
+    reflect_req = ReflectionRequest(
+        objective=admin_page.objective,
+        parent_observation=admin_page.observation,
+        failed_action=f"click [{admin_page.ids[1]}]",
+        failed_observation=forum_page.observation,
+    )
+
+    async def go():
+        async with RewardClient(reward_service.base_url) as client:
+            return (
+                await client.score(score_req),
+                await client.score_batch([score_req, score_req.model_copy(update={"objective": "NO-SCORE"})]),
+                await client.reflect(reflect_req),
+                await client.reflect_batch([reflect_req]),
+            )
+
+    score, batch, reflection, reflections = run(go())
+    assert (score.score, score.value) == (4, 0.75)
+    assert batch[0].score == 4 and isinstance(batch[1], BatchItemError)
+    assert (
+        reflection.reflection == reflections[0].reflection == "The forum holds no sales data; the reports do."
+    )
+
+
+def test_a_batch_too_large_for_the_service_raises_as_a_whole(policy_service, admin_page):
+    async def go():
+        async with PolicyClient(policy_service.base_url, token=policy_service.token) as client:
+            await client.propose_batch([policy_request(admin_page)] * 5)
+
+    with pytest.raises(BadRequestError) as caught:
+        run(go())
+    assert caught.value.status == 413 and "limit of 4" in caught.value.detail
+
+
+def test_503_is_retried_then_raised(metric, policy_service, admin_page):
+    before = metric(policy_service, "websynth_requests_total", endpoint="/v1/propose", status="503")
+
+    async def go():
+        async with PolicyClient(
+            policy_service.base_url, token=policy_service.token, retries=2, backoff_s=0.01
+        ) as c:
+            await c.propose(policy_request(admin_page, objective="another unscripted objective"))
+
+    with pytest.raises(ServiceUnavailableError) as caught:
+        run(go())
+    assert caught.value.status == 503
+    assert (
+        metric(policy_service, "websynth_requests_total", endpoint="/v1/propose", status="503") == before + 3
+    )
+
+
+def test_an_unreachable_service_is_reported_as_unavailable(admin_page):
+    with socket.socket() as probe:  # a port nothing listens on once the probe is closed
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+
+    async def go():
+        async with PolicyClient(f"http://127.0.0.1:{port}", retries=1, backoff_s=0.01) as client:
+            await client.propose(policy_request(admin_page))
+
+    with pytest.raises(ServiceUnavailableError) as caught:
+        run(go())
+    assert caught.value.kind == "unreachable" and str(port) in caught.value.detail
+
+
+def test_a_service_that_never_answers_times_out(admin_page):
+    with socket.socket() as silent:  # accepts connections (the kernel backlog) but never replies
+        silent.bind(("127.0.0.1", 0))
+        silent.listen(8)
+        port = silent.getsockname()[1]
+
+        async def go():
+            async with PolicyClient(f"http://127.0.0.1:{port}", timeout=0.3) as client:
+                await client.propose(policy_request(admin_page))
+
+        with pytest.raises(ServiceUnavailableError) as caught:
+            run(go())
+    assert caught.value.kind == "timeout"
+    assert isinstance(caught.value.__cause__, httpx.TimeoutException)
