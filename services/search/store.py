@@ -133,7 +133,7 @@ class JobStore:
                 return ClaimRefused(job.status, "cancel requested before the job started")
             job.attempts += 1
             if job.attempts > max_attempts:
-                _finish(job, JobStatus.FAILED, None)
+                _finish(job, JobStatus.FAILED, "error")
                 job.error = (
                     f"gave up after {max_attempts} deliveries: the job keeps killing its worker "
                     f"(last error: {job.error or 'none recorded'})"

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -13,6 +15,7 @@ from sqlalchemy.exc import IntegrityError
 from common.db import Base, CollectionRun, Job, Node, Transition, make_engine, session_factory, transaction
 from common.db.migrate import upgrade
 
+ROOT = Path(__file__).resolve().parents[2]
 TABLES = {"jobs", "nodes", "trajectories", "model_calls", "collection_runs", "transitions", "alembic_version"}
 
 
@@ -83,3 +86,16 @@ def test_transition_content_hash_is_unique_and_seen_count_defaults_to_one(sessio
 def test_job_status_is_constrained(sessions) -> None:
     with pytest.raises(IntegrityError), transaction(sessions) as s:
         s.add(Job(objective="o", start_observation="p", status="exploded"))
+
+
+def test_alembic_cli_with_x_url_upgrades_and_finds_no_drift(empty_pg_url: str) -> None:
+    def alembic(*args: str) -> subprocess.CompletedProcess[str]:
+        command = [sys.executable, "-m", "alembic", "-x", f"url={empty_pg_url}", *args]
+        return subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=60)
+
+    upgraded = alembic("upgrade", "head")
+    assert upgraded.returncode == 0, upgraded.stderr
+    assert "Running upgrade  -> 0001" in upgraded.stderr
+    check = alembic("check")
+    assert check.returncode == 0, check.stderr
+    assert "No new upgrade operations detected" in check.stdout + check.stderr
