@@ -153,11 +153,7 @@ def read_task_file(path: Path) -> bytes:
     except (TaskFileError, UnicodeDecodeError) as exc:
         raise CliError(f"task file {path}: {exc}", EXIT_INPUT) from exc
     jobs, rejected = config_jobs(configs, SearchOptions())
-    if jobs:
-        for r in rejected:
-            name = f"config {r.index}" + (f" (task_id {r.task_id})" if r.task_id else "")
-            err.print(f"[yellow]warning:[/] {path}: {name} is skipped: {r.reason}", highlight=False)
-    else:
+    if not jobs:  # a file with some usable configs goes on: the API lists the others it skips
         reasons = "; ".join(f"config {r.index}: {r.reason}" for r in rejected[:5]) or "it holds no configs"
         more = f" (and {len(rejected) - 5} more)" if len(rejected) > 5 else ""
         raise CliError(f"task file {path} has no usable task config: {reasons}{more}", EXIT_INPUT)
@@ -331,7 +327,8 @@ def submit(
                 headers={"Content-Type": "application/json"},
             )
             for r in result.get("rejected", []):
-                err.print(f"[yellow]warning:[/] config {r['index']} rejected: {r['reason']}", highlight=False)
+                name = f"config {r['index']}" + (f" (task_id {r['task_id']})" if r.get("task_id") else "")
+                err.print(f"[yellow]warning:[/] {name} is skipped: {r['reason']}", highlight=False)
             job_ids = [j["id"] for j in result["accepted"]]
         for jid in job_ids:
             out.print(f"submitted job {jid}", highlight=False)

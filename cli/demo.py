@@ -115,23 +115,29 @@ def smollm2_backend(model_path: Path | None) -> BackendSettings:
             raise CliError(
                 f"{exc} (or run `./websynth demo --model smollm2`, which installs it)", EXIT_INPUT
             ) from exc
+    # short replies and a long timeout: on a CPU one policy call over a 1,500-token page takes minutes
     return BackendSettings(
         backend="transformers",
         model=SMOLLM2,
         model_path=str(path),
         device="cpu",
         temperature=1.0,
-        max_tokens=160,
+        max_tokens=128,
+        timeout_s=3600.0,
     )
 
 
 def demo_settings(
     out_dir: Path, model: ModelChoice, model_path: Path | None, ports: Ports, iterations: int, seed: int
 ) -> Settings:
-    """Everything from arguments, nothing from the environment or a .env (that may describe compose)."""
+    """Everything the demo runs on comes from its arguments; a .env file (perhaps for compose) is ignored."""
     if model is ModelChoice.smollm2:
         policy = PolicySettings(
-            port=ports.policy, llm=smollm2_backend(model_path), constrain_actions=True, samples_per_round=3
+            port=ports.policy,
+            llm=smollm2_backend(model_path),
+            constrain_actions=True,
+            samples_per_round=3,
+            max_rounds=1,
         )
     else:
         policy = PolicySettings(port=ports.policy, llm=scripted_backend("policy"))
@@ -373,7 +379,9 @@ def demo(
     out_dir: Path = typer.Option(
         Path("websynth-out"), "--out", help="where the tree, SFT data and database go"
     ),
-    iterations: int = typer.Option(30, min=1, max=1000, help="search iterations (one expansion each)"),
+    iterations: int | None = typer.Option(
+        None, min=1, max=1000, help="search iterations, one expansion each (default: 30 scripted, 3 smollm2)"
+    ),
     seed: int = typer.Option(0, help="the search's seed: the same seed gives the same tree"),
     model_path: Path | None = typer.Option(
         None, help="smollm2: a checkpoint directory instead of the bundled one"
@@ -393,6 +401,8 @@ def demo(
             raise CliError("--model-path is for --model smollm2", EXIT_INPUT)
         out_dir.mkdir(parents=True, exist_ok=True)
         ports = Ports(policy_port, world_model_port, reward_port)
+        if iterations is None:
+            iterations = 3 if model is ModelChoice.smollm2 else 30
         settings = demo_settings(out_dir, model, model_path, ports, iterations, seed)
         models = describe_models(model, settings)
         site = load_site()

@@ -1,0 +1,133 @@
+"""``websynth demo``: run as a new user would, in a clean folder, and its outputs checked."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from cli.main import app
+from common.actions import extract_action
+from example_site import load_site
+
+SITE = load_site()
+
+
+def run_demo(cwd: Path, *args: str) -> subprocess.CompletedProcess[str]:
+    """The demo as a subprocess, without any WEBSYNTH_* variables of the calling environment."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("WEBSYNTH_")}
+    return subprocess.run(
+        [sys.executable, "-m", "cli.main", "demo", *args],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=240,
+        env={**env, "COLUMNS": "200"},
+        check=False,
+    )
+
+
+@pytest.fixture(scope="module")
+def first_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, subprocess.CompletedProcess[str]]:
+    cwd = tmp_path_factory.mktemp("clean")
+    return cwd, run_demo(cwd)
+
+
+def depth(node: dict) -> int:
+    return 1 + max((depth(c) for c in node["children"]), default=0)
+
+
+def test_the_demo_writes_a_tree_with_several_levels(first_run) -> None:
+    cwd, done = first_run
+    assert done.returncode == 0, done.stderr
+    tree = json.loads((cwd / "websynth-out" / "tree.json").read_text())
+    assert tree["objective"] == SITE.task.intent
+    root = tree["root"]
+    assert root["observation"] == SITE.page(SITE.task.start_url).text
+    assert depth(root) > 2
+    assert len(root["children"]) >= 3  # the policy proposes at least three actions per expansion
+
+
+def test_the_demo_writes_valid_chat_samples(first_run) -> None:
+    cwd, _ = first_run
+    records = [json.loads(line) for line in (cwd / "websynth-out" / "sft.jsonl").read_text().splitlines()]
+    assert records
+    for record in records:
+        messages = record["messages"]
+        assert [m["role"] for m in messages] == ["system", "user", "assistant"]
+        assert all(m["content"].strip() for m in messages)
+        assert str(extract_action(messages[-1]["content"])) == record["action"]
+    assert {r["kind"] for r in records} == {"valuable", "rollback"}
+    assert any(r["action"] == f"stop [{SITE.task.answer}]" for r in records)
+
+
+def test_the_summary_names_the_files_and_the_numbers(first_run) -> None:
+    cwd, done = first_run
+    text = done.stdout
+    out = (cwd / "websynth-out").resolve()
+    for name in ("tree.json", "sft.jsonl", "websynth-demo.db"):
+        assert str(out / name) in text
+    assert "scripted models" in text
+    for label in ("nodes expanded", "page cache:", "tokens:", "trajectories:"):
+        assert label in text
+    samples = len((cwd / "websynth-out" / "sft.jsonl").read_text().splitlines())
+    assert f"({samples} chat samples)" in text
+    best = [t.action for t in SITE.shortest_path(SITE.task.start_url, SITE.task.goal_url)]
+    listing = "\n".join(f"  {i}. {a}" for i, a in enumerate([*best, f"stop [{SITE.task.answer}]"], start=1))
+    assert listing in text
+    assert "correct" in text
+    cache_hits = int(text.split("page cache:", 1)[1].split("hits")[0])
+    assert cache_hits > 0  # branches meet at the same URLs (two links lead to the reviews)
+
+
+def test_the_same_seed_gives_the_same_tree(first_run, tmp_path: Path) -> None:
+    cwd, _ = first_run
+    again = run_demo(tmp_path, "--out", "again")
+    assert again.returncode == 0, again.stderr
+
+    def shape(path: Path) -> list:
+        def walk(n: dict) -> list:
+            return [n["action"], n["url"], n["score"], [walk(c) for c in n["children"]]]
+
+        return walk(json.loads(path.read_text())["root"])
+
+    assert shape(tmp_path / "again" / "tree.json") == shape(cwd / "websynth-out" / "tree.json")
+
+
+def invoke(*args: str) -> tuple[int, str]:
+    result = CliRunner().invoke(app, ["demo", *args])
+    assert "Traceback" not in result.output
+    return result.exit_code, " ".join(result.output.split())
+
+
+def test_a_port_in_use_is_named_with_what_to_do(tmp_path: Path) -> None:
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        code, text = invoke("--out", str(tmp_path / "out"), "--reward-port", str(port), "--iterations", "1")
+    assert code == 2
+    assert f"port {port} on 127.0.0.1 is in use" in text and "--reward-port" in text
+
+
+def test_demo_mistakes_get_clear_messages(tmp_path: Path) -> None:
+    a_file = tmp_path / "file"
+    a_file.write_text("")
+    code, text = invoke("--out", str(a_file))
+    assert code == 2 and "is a file" in text
+    code, text = invoke("--model-path", str(tmp_path))
+    assert code == 2 and "--model-path is for --model smollm2" in text
+    code, text = invoke(
+        "--model", "smollm2", "--model-path", str(tmp_path / "missing"), "--out", str(tmp_path / "o")
+    )
+    assert code == 2 and "does not exist" in text and "checkpoint directory" in text
+    code, text = invoke("--model", "smollm2", "--model-path", str(tmp_path), "--out", str(tmp_path / "o"))
+    assert code == 2 and "has no config.json" in text
+    code, text = invoke("--model", "gpt5")
+    assert code == 2 and "gpt5" in text
