@@ -1,10 +1,15 @@
-"""Regex and choice constraints for local ``generate()``: a logits processor over a token trie.
+"""Regex and choice constraints for local ``generate()``: a logits processor that picks each token.
 
-At each step only tokens whose text keeps the output a prefix of some string the regex matches
-are allowed (the ``regex`` package's partial matching decides), and end-of-text only once the
-whole output matches. Walking a character trie of the vocabulary prunes every branch at its first
-impossible character, so a step costs a few hundred regex checks, not one per vocabulary entry.
-A ``choice`` list is the regex of its escaped alternatives.
+At each step the processor itself draws the next token from the model's distribution (with the
+call's temperature) and accepts it if the output stays a prefix of some string the regex matches
+(the ``regex`` package's partial matching decides; end-of-text only once the whole output
+matches). A rejected token is removed and the draw repeated, which samples exactly from the
+distribution restricted to the allowed tokens. After ``MAX_DRAWS`` rejections the allowed set is
+computed outright by walking a character trie of the vocabulary, pruned at the first impossible
+character. Then only the chosen token keeps a finite logit, so ``generate``'s own sampling takes it.
+Loose stretches of a pattern (free reasoning) cost a regex check or two per token; tight ones (an
+action with a closed set of ids) a walk over few trie branches. Greedy decoding takes the best
+allowed token the same way. A ``choice`` list is the regex of its escaped alternatives.
 
 Limits (documented in docs/architecture.md): a token whose text is an incomplete UTF-8 sequence is
 never allowed under a constraint (so constrained output is built from whole characters), and JSON
@@ -51,11 +56,13 @@ class TokenTrie:
 
     def __init__(self, tokenizer: PreTrainedTokenizerBase, vocab_size: int) -> None:
         self.root = _Node()
+        self.texts: list[str | None] = [None] * vocab_size  # None: never allowed under a constraint
         special = set(tokenizer.all_special_ids)
         ids = [i for i in range(min(vocab_size, len(tokenizer))) if i not in special]
         for token_id, text in zip(ids, token_texts(tokenizer, ids), strict=True):
             if not text or "\ufffd" in text:
                 continue
+            self.texts[token_id] = text
             node = self.root
             for ch in text:
                 node = node.children.setdefault(ch, _Node())
@@ -93,8 +100,16 @@ def decode(tokenizer: PreTrainedTokenizerBase, ids: list[int]) -> str:
     return tokenizer.decode(ids, skip_special_tokens=True, clean_up_tokenization_spaces=False)
 
 
+MAX_DRAWS = 8  # rejected draws before the allowed set is computed outright
+
+
 class RegexLogitsProcessor(LogitsProcessor):
-    """Masks every token that would break the pattern; stateless apart from a per-call cache."""
+    """Chooses each row's next token under the pattern; one instance serves one ``generate`` call.
+
+    ``generate`` applies custom processors before its temperature warper, so the processor applies
+    ``temperature`` itself when it draws; draws use torch's global generator, which the backend
+    seeds, so a seed still fixes the output.
+    """
 
     def __init__(
         self,
@@ -103,31 +118,57 @@ class RegexLogitsProcessor(LogitsProcessor):
         tokenizer: PreTrainedTokenizerBase,
         prompt_len: int,
         end_ids: list[int],
+        temperature: float,
     ) -> None:
         self.trie = trie
         self.pattern = pattern
         self.tokenizer = tokenizer
         self.prompt_len = prompt_len
         self.end_ids = end_ids
-        self._cache: dict[str, list[int]] = {}
+        self.temperature = temperature
+        self._allowed_sets: dict[str, list[int]] = {}
+
+    def _allows(self, text: str, token: int) -> bool:
+        if token in self.end_ids:
+            return self.pattern.fullmatch(text) is not None
+        piece = self.trie.texts[token] if token < len(self.trie.texts) else None
+        return piece is not None and self.pattern.fullmatch(text + piece, partial=True) is not None
 
     def _allowed(self, text: str) -> list[int]:
-        if text not in self._cache:
+        if text not in self._allowed_sets:
             ids = self.trie.allowed(self.pattern, text)
-            # end of text only once the output is complete; also the escape from a dead end, so a
-            # row never has every logit at -inf (the output then fails the pattern visibly)
+            # end of text once the output is complete; also the way out of a dead end, so a row
+            # always has a token (the output then fails the pattern visibly)
             if self.pattern.fullmatch(text) or not ids:
                 ids = [*ids, *self.end_ids]
-            self._cache[text] = ids
-        return self._cache[text]
+            self._allowed_sets[text] = ids
+        return self._allowed_sets[text]
+
+    def _choose(self, text: str, scores: torch.Tensor) -> int:
+        if self.temperature > 0:
+            weights = torch.softmax(scores.float() / self.temperature, dim=-1)
+            for _ in range(MAX_DRAWS):
+                if float(weights.sum()) <= 0:
+                    break
+                token = int(torch.multinomial(weights, 1))
+                if self._allows(text, token):
+                    return token
+                weights[token] = 0.0
+            allowed = torch.tensor(self._allowed(text))
+            restricted = torch.softmax(scores.float()[allowed] / self.temperature, dim=-1)
+            return int(allowed[int(torch.multinomial(restricted, 1))])
+        for token in torch.argsort(scores, descending=True)[:MAX_DRAWS].tolist():
+            if self._allows(text, token):
+                return token
+        allowed = torch.tensor(self._allowed(text))
+        return int(allowed[int(torch.argmax(scores[allowed]))])
 
     def __call__(self, input_ids: torch.LongTensor, scores: torch.FloatTensor) -> torch.FloatTensor:
         mask = torch.full_like(scores, float("-inf"))
         for row, ids in enumerate(input_ids.tolist()):
             generated = ids[self.prompt_len :]
             if any(t in self.end_ids for t in generated):
-                allowed = self.end_ids  # a finished row only pads
-            else:
-                allowed = self._allowed(decode(self.tokenizer, generated))
-            mask[row, allowed] = 0.0
+                mask[row, self.end_ids] = 0.0  # a finished row only pads
+                continue
+            mask[row, self._choose(decode(self.tokenizer, generated), scores[row])] = 0.0
         return scores + mask

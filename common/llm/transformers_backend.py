@@ -149,7 +149,7 @@ class TransformersBackend:
             kwargs.update(stop_strings=list(stop), tokenizer=self.tokenizer)
         with self._lock:
             if pattern is not None:
-                kwargs["logits_processor"] = [self._regex_processor(pattern, prompt_len)]
+                kwargs["logits_processor"] = [self._regex_processor(pattern, prompt_len, temperature)]
             devices = [self.device] if self.device.startswith("cuda") else []
             with torch.random.fork_rng(devices=devices), torch.inference_mode():
                 if seed is not None:
@@ -184,12 +184,14 @@ class TransformersBackend:
         repeated = {"input_ids": ids.repeat(rows, 1), "attention_mask": mask.repeat(rows, 1)}
         return {**repeated, self._cache_key: cache}
 
-    def _regex_processor(self, pattern: Any, prompt_len: int) -> Any:
+    def _regex_processor(self, pattern: Any, prompt_len: int, temperature: float) -> Any:
         from common.llm.constraints import RegexLogitsProcessor, TokenTrie
 
         if self._trie is None:
             self._trie = TokenTrie(self.tokenizer, self.network.config.vocab_size)
-        return RegexLogitsProcessor(self._trie, pattern, self.tokenizer, prompt_len, self.end_ids)
+        return RegexLogitsProcessor(
+            self._trie, pattern, self.tokenizer, prompt_len, self.end_ids, temperature
+        )
 
     def _completion(self, row: list[int], stop: list[str] | None) -> Completion:
         """One returned row: text up to the first end/pad token, its reason and its token count."""

@@ -124,6 +124,23 @@ async def test_regex_constraint_yields_whole_matches(tiny_backend, messages) -> 
     assert all(regex.fullmatch(pattern, text) for text in generation.texts), generation.texts
 
 
+async def test_free_text_then_an_action_matches_the_whole_pattern(tiny_backend, messages) -> None:
+    """A loose stretch (drawn token by token) followed by a tight one (the allowed set walked)."""
+    pattern = r"[a-z ]{0,12}ACTION: (?:go_back|click \[(?:12|7)\])"
+    generation = await tiny_backend.generate(
+        messages, n=4, max_tokens=48, seed=2, constraint=Constraint(regex=pattern)
+    )
+    assert all(regex.fullmatch(pattern, text) for text in generation.texts), generation.texts
+
+
+async def test_greedy_decoding_honours_the_constraint(tiny_backend, messages) -> None:
+    choices = ["click [12]", "go_back"]
+    generation = await tiny_backend.generate(
+        messages, n=2, max_tokens=16, temperature=0.0, constraint=Constraint(choice=choices)
+    )
+    assert generation.texts[0] in choices and generation.texts[0] == generation.texts[1]
+
+
 async def test_unsupported_and_invalid_constraints_are_refused(tiny_backend, messages) -> None:
     with pytest.raises(LLMRequestError, match="not json_schema"):
         await tiny_backend.generate(messages, constraint=Constraint(json_schema={"type": "object"}))
