@@ -207,7 +207,11 @@ services:
       context: .
       target: local
     profiles: ["cpu"]
-    command: ["websynth", "serve", "openai"]
+    command: >-
+      websynth serve openai --host 0.0.0.0 --port 8000 --device cpu
+      --model-path ${LOCAL_LLM_MODEL_PATH:-/models/Qwen2.5-0.5B-Instruct}
+      --model ${LOCAL_LLM_MODEL:-qwen2.5-0.5b}
+      ${LOCAL_LLM_EXTRA_ARGS:-}
     volumes:
       - ${MODELS_DIR:-./models}:/models:ro
       - ${ADAPTERS_DIR:-./adapters}:/adapters:ro

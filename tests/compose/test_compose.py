@@ -8,6 +8,7 @@ needs: healthchecks on everything the search waits for, a scalable worker, the G
 from __future__ import annotations
 
 import re
+import shlex
 import shutil
 import subprocess
 from pathlib import Path
@@ -176,18 +177,23 @@ def test_every_websynth_variable_names_a_real_setting(project: Path) -> None:
 
 
 def test_every_command_the_stack_runs_is_a_websynth_command(resolved: dict) -> None:
+    """Each service's command resolves to a registered CLI command, and every option it passes exists."""
     cli = typer.main.get_command(app)
     for name in APP_SERVICES:
         command = resolved["services"][name]["command"]
-        assert command[0] == "websynth", name
+        words = shlex.split(command) if isinstance(command, str) else command
+        assert words[0] == "websynth", name
         group = cli
-        for word in command[1:]:
-            if word.startswith("-"):
-                break
-            assert hasattr(group, "commands") and word in group.commands, (
-                f"{name}: no `websynth {' '.join(command[1:])}`"
+        rest = words[1:]
+        while rest and not rest[0].startswith("-"):
+            assert hasattr(group, "commands") and rest[0] in group.commands, (
+                f"{name}: no `websynth {' '.join(words[1:])}`"
             )
-            group = group.commands[word]
+            group = group.commands[rest.pop(0)]
+        assert not hasattr(group, "commands"), f"{name}: `{' '.join(words)}` names a group, not a command"
+        known = {opt for param in group.params for opt in param.opts}
+        passed = {w.split("=", 1)[0] for w in rest if w.startswith("--")}
+        assert passed <= known, f"{name}: unknown options {passed - known}"
 
 
 def test_the_dockerfile_builds_the_project_as_a_non_root_user() -> None:
