@@ -107,9 +107,14 @@ class TransformersBackend:
 
             pattern = constraint_pattern(constraint)
         start = time.perf_counter()
-        generation = await asyncio.to_thread(
-            self._generate_blocking, messages, n, temperature, max_tokens, seed, stop, pattern
-        )
+        try:
+            generation = await asyncio.to_thread(
+                self._generate_blocking, messages, n, temperature, max_tokens, seed, stop, pattern
+            )
+        except RuntimeError as exc:  # torch failures, out of memory included
+            if isinstance(exc, LLMError):
+                raise
+            raise LLMError(f"transformers generation failed: {type(exc).__name__}: {exc}") from exc
         generation.latency_s = time.perf_counter() - start
         return generation
 
@@ -125,7 +130,10 @@ class TransformersBackend:
     ) -> Generation:
         import torch
 
-        prompt = self.tokenizer.apply_chat_template(messages, tokenize=False, add_generation_prompt=True)
+        try:
+            prompt = self.tokenizer.apply_chat_template(messages, tokenize=False, add_generation_prompt=True)
+        except Exception as exc:  # the template's own checks (e.g. roles it cannot render) raise anything
+            raise LLMRequestError(f"the chat template rejected the messages: {exc}") from exc
         encoded = self.tokenizer(prompt, return_tensors="pt", add_special_tokens=False).to(self.device)
         prompt_len = int(encoded["input_ids"].shape[1])
         if self.max_model_len is not None and prompt_len + max_tokens > self.max_model_len:

@@ -198,3 +198,12 @@ def test_missing_checkpoint_gguf_or_adapter_fail_clearly(tiny_checkpoint, tmp_pa
         TransformersBackend(tiny_checkpoint, adapter_path=tmp_path)
     with pytest.raises(LLMError, match="cannot load a checkpoint"):
         TransformersBackend(tmp_path)
+
+
+async def test_engine_failures_become_llm_errors(tiny_backend, messages, monkeypatch) -> None:
+    def out_of_memory(**kwargs):
+        raise RuntimeError("DefaultCPUAllocator: not enough memory")
+
+    monkeypatch.setattr(tiny_backend.network, "generate", out_of_memory)
+    with pytest.raises(LLMError, match="transformers generation failed: RuntimeError: DefaultCPUAllocator"):
+        await tiny_backend.generate(messages, max_tokens=4)
