@@ -15,6 +15,7 @@ from services.policy.role import Policy
 
 
 def create_app(role: Policy, settings: PolicySettings) -> FastAPI:
+    """The service over ``role``; the role's parse failures are counted in this app's /metrics."""
     metrics = ServiceMetrics("policy")
     role.observer = metrics.parse_failure
     app = create_service_app(
@@ -34,6 +35,7 @@ def create_app(role: Policy, settings: PolicySettings) -> FastAPI:
 
 
 def create_app_from_settings(settings: PolicySettings) -> FastAPI:
+    """The service over the backend ``settings.llm`` names (what ``websynth serve`` runs)."""
     return create_app(Policy(build_backend(settings.llm), settings), settings)
 
 

@@ -16,6 +16,7 @@ from services.reward.role import Reward
 
 
 def create_app(role: Reward, settings: RewardSettings) -> FastAPI:
+    """The service over ``role``; the role's parse failures are counted in this app's /metrics."""
     metrics = ServiceMetrics("reward")
     role.observer = metrics.parse_failure
     app = create_service_app(
@@ -45,6 +46,7 @@ def create_app(role: Reward, settings: RewardSettings) -> FastAPI:
 
 
 def create_app_from_settings(settings: RewardSettings) -> FastAPI:
+    """The service over the backend ``settings.llm`` names (what ``websynth serve`` runs)."""
     return create_app(Reward(build_backend(settings.llm), settings), settings)
 
 

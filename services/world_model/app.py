@@ -15,6 +15,7 @@ from services.world_model.role import WorldModel
 
 
 def create_app(role: WorldModel, settings: WorldModelSettings) -> FastAPI:
+    """The service over ``role``; the role's parse failures are counted in this app's /metrics."""
     metrics = ServiceMetrics("world_model")
     role.observer = metrics.parse_failure
     app = create_service_app(
@@ -38,6 +39,7 @@ def create_app(role: WorldModel, settings: WorldModelSettings) -> FastAPI:
 
 
 def create_app_from_settings(settings: WorldModelSettings) -> FastAPI:
+    """The service over the backend ``settings.llm`` names (what ``websynth serve`` runs)."""
     return create_app(WorldModel(build_backend(settings.llm), settings), settings)
 
 

@@ -162,6 +162,7 @@ def run_process(
     log_path = workdir / f"server-{base_url.rsplit(':', 1)[-1]}.log"
     clean_env = {k: v for k, v in os.environ.items() if not k.startswith("WEBSYNTH_")}
     clean_env.update(PYTHONPATH=str(ROOT), HF_HUB_OFFLINE="1", TRANSFORMERS_OFFLINE="1")
+    clean_env.setdefault("OMP_NUM_THREADS", "1")  # a server with torch must not spin-wait on 2 shared cores
     with log_path.open("w") as log:
         proc = subprocess.Popen(
             command,
@@ -338,3 +339,9 @@ def port() -> Callable[[], int]:
 def rules_script() -> Callable[..., str]:
     """``rules_script(path, rules, default)``: see ``write_script``."""
     return write_script
+
+
+@pytest.fixture
+def app_server() -> Callable[..., Any]:
+    """``with app_server(factory, env, workdir) as url``: see ``run_uvicorn``."""
+    return run_uvicorn

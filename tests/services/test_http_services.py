@@ -6,6 +6,8 @@ from __future__ import annotations
 import httpx
 import pytest
 
+from tests.helpers.models import tiny_qwen2_checkpoint
+
 
 def auth(service) -> dict[str, str]:
     return {"Authorization": f"Bearer {service.token}"} if service.token else {}
@@ -280,3 +282,17 @@ def test_a_failing_backend_is_a_503_with_the_reason(policy_service, admin_page):
         policy_service, "/v1/propose", policy_body(admin_page, objective="an unscripted objective")
     )
     assert_error(response, 503, "backend_unavailable", "no scripted rule matched")
+
+
+def test_a_prompt_beyond_the_models_context_is_a_422_with_the_reason(app_server, tmp_path, forum_page):
+    """A real checkpoint behind the service: the transformers backend refuses an over-long prompt."""
+    env = {
+        "WEBSYNTH_POLICY__LLM__BACKEND": "transformers",
+        "WEBSYNTH_POLICY__LLM__MODEL_PATH": str(tiny_qwen2_checkpoint()),
+        "WEBSYNTH_POLICY__LLM__MAX_MODEL_LEN": "512",
+    }
+    with app_server("services.policy.app:app_from_env", env, tmp_path) as url:
+        health = httpx.get(f"{url}/healthz", timeout=10).json()
+        response = httpx.post(f"{url}/v1/propose", json=policy_body(forum_page), timeout=60)
+    assert health["backend"] == "transformers"
+    assert_error(response, 422, "unservable", "exceeds the model's context of 512 tokens")

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import os
+from collections.abc import Iterator
 
 import pytest
 
@@ -26,6 +27,19 @@ from services.world_model.role import WorldModel
 from tests.helpers.models import smollm2_checkpoint, tiny_qwen2_checkpoint
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
+
+
+@pytest.fixture(scope="module", autouse=True)
+def one_torch_thread() -> Iterator[None]:
+    """Single-threaded torch unless OMP_NUM_THREADS says otherwise: on a shared two-core machine
+    oversubscribed OpenMP threads spin-wait and a decode step costs many times its CPU."""
+    import torch
+
+    before = torch.get_num_threads()
+    if "OMP_NUM_THREADS" not in os.environ:
+        torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
 
 
 @pytest.fixture(scope="module")
