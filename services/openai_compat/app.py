@@ -13,11 +13,12 @@ when the backend fails. Other unknown fields are ignored, as OpenAI's server doe
 
 from __future__ import annotations
 
+import secrets
 import time
 import uuid
 from typing import Any, Literal
 
-from fastapi import FastAPI, Request
+from fastapi import Depends, FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ConfigDict, Field
@@ -93,7 +94,9 @@ def create_app(
         return OpenAIError(exc.status_code, str(exc.detail), type_=kind).response()
 
     def check_key(request: Request) -> None:
-        if api_key is not None and request.headers.get("authorization") != f"Bearer {api_key}":
+        """Runs before the body is validated, so a caller without the key learns nothing else."""
+        given = request.headers.get("authorization", "")
+        if api_key is not None and not secrets.compare_digest(given.encode(), f"Bearer {api_key}".encode()):
             raise OpenAIError(
                 401, "invalid or missing API key", type_="authentication_error", code="invalid_api_key"
             )
@@ -102,17 +105,15 @@ def create_app(
     async def healthz() -> dict[str, str]:
         return {"status": "ok", "backend": backend.name, "model": served}
 
-    @app.get("/v1/models")
-    async def models(request: Request) -> dict[str, Any]:
-        check_key(request)
+    @app.get("/v1/models", dependencies=[Depends(check_key)])
+    async def models() -> dict[str, Any]:
         return {
             "object": "list",
             "data": [{"id": served, "object": "model", "created": 0, "owned_by": "websynth"}],
         }
 
-    @app.post("/v1/chat/completions")
-    async def chat_completions(body: ChatCompletionRequest, request: Request) -> dict[str, Any]:
-        check_key(request)
+    @app.post("/v1/chat/completions", dependencies=[Depends(check_key)])
+    async def chat_completions(body: ChatCompletionRequest) -> dict[str, Any]:
         if body.model != served:
             raise OpenAIError(
                 404,

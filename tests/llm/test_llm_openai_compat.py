@@ -166,6 +166,8 @@ def test_malformed_json_is_a_400(tiny_url) -> None:
 def test_missing_key_is_a_401_and_healthz_needs_none(tiny_url, messages) -> None:
     response = post(tiny_url, {"model": "tiny", "messages": messages}, headers={"authorization": ""})
     assert response.status_code == 401
+    invalid_and_unauthorized = post(tiny_url, {"model": "tiny"}, headers={"authorization": "Bearer x"})
+    assert invalid_and_unauthorized.status_code == 401  # the key is checked before the body
     assert response.json()["error"]["type"] == "authentication_error"
     unauthorized = httpx.get(f"{tiny_url}/v1/models")
     assert unauthorized.status_code == 401
