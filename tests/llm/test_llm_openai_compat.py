@@ -177,6 +177,8 @@ def test_missing_key_is_a_401_and_healthz_needs_none(tiny_url, messages) -> None
         "backend": "transformers",
         "model": "tiny",
     }
+    unknown = httpx.get(f"{tiny_url}/v1/embeddings")
+    assert unknown.status_code == 404 and unknown.json()["error"]["type"] == "invalid_request_error"
 
 
 def test_a_failing_backend_is_a_503_server_error(messages) -> None:
