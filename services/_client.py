@@ -42,7 +42,7 @@ class ModelOutputError(ServiceError):
 
 
 class ServiceUnavailableError(ServiceError):
-    """The service or its backend could not be reached, timed out, or answered 503."""
+    """The service or its backend could not be reached, timed out, or was unavailable (503, 502/504)."""
 
 
 class BatchItemError(ServiceError):
@@ -50,6 +50,8 @@ class BatchItemError(ServiceError):
 
 
 def _error_for(response: httpx.Response) -> ServiceError:
+    """The error of a non-2xx answer; a body that is no ``ErrorBody`` came from something in between
+    (a proxy's 502 page), so it never counts as the model's fault."""
     try:
         body = ErrorBody.model_validate_json(response.content)
         detail, kind = body.detail, body.kind
@@ -58,9 +60,9 @@ def _error_for(response: httpx.Response) -> ServiceError:
     status = response.status_code
     if status == 401:
         cls: type[ServiceError] = UnauthorizedError
-    elif status == 502:
+    elif status == 502 and kind == "model_output":
         cls = ModelOutputError
-    elif status in (503, 504):
+    elif status in (502, 503, 504):
         cls = ServiceUnavailableError
     elif 400 <= status < 500:
         cls = BadRequestError
@@ -78,8 +80,9 @@ def _item_error(message: str) -> BatchItemError:
 class ServiceClient:
     """One service's base URL, token and connection pool.
 
-    Connection failures and 503s are retried ``retries`` times with exponential backoff; a 502 is
-    not (the server already retried the model), nor is a timeout (the server may still be working).
+    Connection failures and unavailability (503, or a 502/504 from a proxy in between) are retried
+    ``retries`` times with exponential backoff; a 502 for malformed model output is not (the server
+    already retried the model), nor is a timeout (the server may still be working on it).
     """
 
     def __init__(
@@ -131,8 +134,9 @@ class ServiceClient:
             else:
                 if response.is_success:
                     return response
-                if response.status_code != 503 or last:
-                    raise _error_for(response)
+                error = _error_for(response)
+                if not isinstance(error, ServiceUnavailableError) or last:
+                    raise error
             await asyncio.sleep(self._backoff_s * 2**attempt)
         raise AssertionError("unreachable")  # the loop always returns or raises on its last attempt
 

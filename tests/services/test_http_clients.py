@@ -8,6 +8,10 @@ import socket
 
 import httpx
 import pytest
+from starlette.applications import Starlette
+from starlette.requests import Request
+from starlette.responses import Response
+from starlette.routing import Route
 
 from common.schemas import (
     PolicyRequest,
@@ -27,6 +31,7 @@ from services._client import (
 from services.policy.client import PolicyClient
 from services.reward.client import RewardClient
 from services.world_model.client import WorldModelClient
+from tests.helpers.servers import running_server
 
 
 def run(coro):
@@ -166,3 +171,45 @@ def test_a_service_that_never_answers_times_out(admin_page):
             run(go())
     assert caught.value.kind == "timeout"
     assert isinstance(caught.value.__cause__, httpx.TimeoutException)
+
+
+def flaky_gateway(answers: list[tuple[int, str, bytes]]) -> tuple[Starlette, list[str]]:
+    """A real HTTP server standing in for a proxy in front of a service: it gives the scripted
+    answers in turn (the last one from then on) and records the paths it was asked for."""
+    seen: list[str] = []
+
+    async def answer(request: Request) -> Response:
+        seen.append(request.url.path)
+        status, media_type, body = answers[min(len(seen) - 1, len(answers) - 1)]
+        return Response(body, status_code=status, media_type=media_type)
+
+    return Starlette(routes=[Route("/v1/propose", answer, methods=["POST"])]), seen
+
+
+def test_a_proxys_502_page_is_unavailability_retried_then_raised(admin_page):
+    app, seen = flaky_gateway([(502, "text/html", b"<html><h1>502 Bad Gateway</h1></html>")])
+
+    async def go(url: str):
+        async with PolicyClient(url, retries=2, backoff_s=0.01) as client:
+            await client.propose(policy_request(admin_page))
+
+    with running_server(app) as url, pytest.raises(ServiceUnavailableError) as caught:
+        run(go(url))
+    assert (caught.value.status, caught.value.kind) == (502, "http")
+    assert "502 Bad Gateway" in caught.value.detail
+    assert len(seen) == 3
+
+
+def test_unavailability_followed_by_an_answer_succeeds(admin_page):
+    ok = PolicyResponse(candidates=[], prompt_version="v1-test").model_dump_json().encode()
+    unavailable = b'{"detail": "model backend failed: warming up", "kind": "backend_unavailable"}'
+    app, seen = flaky_gateway([(503, "application/json", unavailable), (200, "application/json", ok)])
+
+    async def go(url: str):
+        async with PolicyClient(url, retries=2, backoff_s=0.01) as client:
+            return await client.propose(policy_request(admin_page))
+
+    with running_server(app) as url:
+        resp = run(go(url))
+    assert resp.prompt_version == "v1-test"
+    assert len(seen) == 2
