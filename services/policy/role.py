@@ -1,8 +1,8 @@
 """The policy role: k distinct, valid candidate actions for one page (paper, section 3.2).
 
-One backend call samples ``samples_per_round`` replies; each is kept only if its action parses,
-names an element that is on the page, and differs from every kept action *as a canonical action*
-(``click [12]`` written with or without spaces, in a fence or not, is one candidate). Too few
+One backend call samples ``max(samples_per_round, k)`` replies; each is kept only if its action
+parses, names an element that is on the page, and differs from every kept action *as a canonical
+action* (``type [5] [hi]`` and ``type [5] [hi] [1]``, fenced or inline, are one candidate). Too few
 survivors start another round with a derived seed, up to ``max_rounds``; a final shortfall is
 reported with its causes rather than padded.
 """
@@ -44,7 +44,7 @@ def reasoning_of(reply: str) -> str:
 
 
 class _Tally:
-    """Counts of one request's replies by outcome, for the shortfall and the metrics."""
+    """Counts of one request's replies by outcome, for its shortfall."""
 
     def __init__(self) -> None:
         self.replies = self.malformed = self.missing_element = self.duplicates = 0

@@ -9,7 +9,7 @@ import pytest
 from common.prompts import policy_reply
 from common.schemas import HistoryStep, PolicyRequest
 from common.settings import PolicySettings
-from services.policy.role import Policy
+from services.policy.role import Policy, reasoning_of
 from services.roles import RoleInputError, attempt_seed, ignore_parse_failure
 
 
@@ -181,3 +181,16 @@ def test_a_request_page_that_is_no_tree_is_the_callers_error(scripted, admin_pag
     with pytest.raises(RoleInputError, match="observation"):
         asyncio.run(role.propose(PolicyRequest(objective="x", observation=observation)))
     assert rounds.calls == []
+
+
+@pytest.mark.parametrize(
+    ("reply", "reasoning"),
+    [
+        ("Let's think step-by-step. The grid lists orders. In summary, the next action I will perform is "
+         "```click [5]```", "The grid lists orders."),
+        ("I will open the menu.\n```hover [5]```", "I will open the menu."),  # no summary phrase
+        ("```click [5]```", ""),
+    ],
+)  # fmt: skip
+def test_reasoning_is_what_precedes_the_action_without_the_framing(reply, reasoning):
+    assert reasoning_of(reply) == reasoning

@@ -145,3 +145,10 @@ def test_a_request_page_that_is_no_tree_is_the_callers_error(scripted):
     with pytest.raises(RoleInputError, match="observation"):
         asyncio.run(role.predict(WorldModelRequest(observation="<html>not a tree</html>", action="go_back")))
     assert rounds.calls == []
+
+
+def test_a_stated_path_is_resolved_against_the_current_url(scripted, admin_page, forum_page):
+    rounds = scripted([wm_reply(forum_page.observation, "/admin/sales/order/")])
+    resp = predict(rounds, admin_page, f"click [{admin_page.ids[0]}]")
+    host = admin_page.url.split("/admin")[0]
+    assert (resp.url, resp.url_source) == (f"{host}/admin/sales/order/", "model")
