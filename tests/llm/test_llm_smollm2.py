@@ -92,3 +92,16 @@ def test_missing_package_names_the_install_command(monkeypatch, tmp_path) -> Non
 def test_cache_dir_can_be_moved_with_an_environment_variable(monkeypatch, tmp_path) -> None:
     monkeypatch.setenv(smollm2_module.CACHE_ENV, str(tmp_path / "models"))
     assert smollm2_module.default_cache_dir() == tmp_path / "models"
+
+
+@pytest.mark.slow
+async def test_loading_the_gguf_directly_matches_the_converted_checkpoint(smollm2) -> None:
+    """``gguf_file=`` loads the package's file as is; the cached conversion is faithful to it."""
+    gguf = smollm2_module.smollm2_gguf_path()
+    direct = TransformersBackend(gguf.parent, gguf_file=gguf.name, device="cpu")
+    messages = [{"role": "user", "content": "Name one web browser."}]
+    from_gguf = await direct.generate(messages, n=2, max_tokens=6, seed=3)
+    converted = await smollm2.generate(messages, n=2, max_tokens=6, seed=3)
+    assert len(from_gguf.completions) == 2
+    assert from_gguf.texts == converted.texts
+    assert from_gguf.prompt_tokens == converted.prompt_tokens
