@@ -12,7 +12,9 @@ from common.settings import SearchSettings
 from services.search.mcts import (
     MCTSConfig,
     Models,
+    Prediction,
     Proposal,
+    Score,
     SearchProgress,
     StopReason,
     TerminalReason,
@@ -484,3 +486,43 @@ def test_config_from_settings_takes_defaults_and_refuses_unknown_options():
         with pytest.raises(ValueError, match=name):
             MCTSConfig.from_settings(settings, **{name: value})
     assert MCTSConfig(wall_time_s=3).wall_time_s == 3  # an int is a fine float
+
+
+class _InPlaceSite:
+    """Two levels on one URL: the root navigates to /list, then a tab click on /list changes it in place."""
+
+    list_url = "http://shop.test/list"
+    head = "Tab 0 (current): List\n\n[1] RootWebArea 'List' focused: True\n"
+    list_page = head + "\t[2] tab 'Reviews' selected: False"
+    reviews_page = head + "\t[2] tab 'Reviews' selected: True"
+
+    class Proposer:
+        async def propose(self, state):
+            action = "click [5]" if state.depth == 0 else "click [2]"
+            return Proposal([Candidate(action=action, reasoning="go on")])
+
+    class Predictor:
+        async def predict(self, state, actions):
+            page = _InPlaceSite.list_page if state.depth == 0 else _InPlaceSite.reviews_page
+            return [Prediction(observation=page, url=_InPlaceSite.list_url) for _ in actions]
+
+    class Scorer:
+        async def score(self, objective, items):
+            return [Score(score=3, reason="ok", value=0.5) for _ in items]
+
+
+def test_an_in_place_change_on_the_same_url_is_not_replaced_by_the_cached_page():
+    site = _InPlaceSite
+    models = Models(site.Proposer(), site.Predictor(), site.Scorer())
+    root = "Tab 0 (current): Home\n\n[1] RootWebArea 'Home' focused: True\n\t[5] link 'List'"
+    tree = Tree.new("read the reviews", root, "http://shop.test/")
+    cache = page_cache()
+    config = MCTSConfig(iterations=2, seed=0, k=1)
+    first = run(run_iteration(tree, config, models, cache, 0))
+    second = run(run_iteration(tree, config, models, cache, 1))
+    (listing,) = first.new_nodes
+    (reviews,) = second.new_nodes
+    assert listing.url == reviews.url == site.list_url
+    # the navigation to /list went through the cache; the tab click on /list did not
+    assert (first.cache_misses, second.cache_hits, second.cache_misses) == (1, 0, 0)
+    assert reviews.observation == site.reviews_page != listing.observation

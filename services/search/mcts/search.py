@@ -16,6 +16,7 @@ from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 
 from common.actions import ActionParseError, parse_action
+from common.cache import normalise_url
 from common.schemas import Candidate, HistoryStep, Usage
 from services.search.mcts.budget import SearchProgress, StopReason, check_budget
 from services.search.mcts.config import MCTSConfig, iteration_rng
@@ -208,15 +209,37 @@ async def _predict(models: Models, state: NodeState, node: Node, cands: list[Can
     return out
 
 
+def _same_page_url(a: str, b: str) -> bool:
+    try:
+        return normalise_url(a) == normalise_url(b)
+    except ValueError:
+        return a == b
+
+
 async def _through_cache(
-    cache: PageCache | None, cands: list[Candidate], preds: list[Prediction | Exception], exp: Expansion
+    cache: PageCache | None,
+    node: Node,
+    cands: list[Candidate],
+    preds: list[Prediction | Exception],
+    exp: Expansion,
 ) -> list[Prediction | Exception]:
-    """The first page generated for a URL wins; every later branch reaching that URL sees it."""
+    """The first page generated for a URL wins; every later branch reaching that URL sees it.
+
+    A prediction that stays on the node's own URL (a tab switch, an opened menu, typed text, or a
+    world-model URL derived as ``<url>#ws-...``) changed the page in place: the URL does not
+    identify that state, so the cache is not consulted for it. Otherwise the cached parent page
+    would overwrite the action's effect.
+    """
     if cache is None:
         return preds
     out: list[Prediction | Exception] = []
     for cand, pred in zip(cands, preds, strict=True):
-        if isinstance(pred, Exception) or not pred.url or _is_stop(cand.action):
+        if (
+            isinstance(pred, Exception)
+            or not pred.url
+            or _is_stop(cand.action)
+            or _same_page_url(pred.url, node.url)
+        ):
             out.append(pred)
             continue
         try:
@@ -302,7 +325,7 @@ async def expand(
         exp.usage = sum(usages, Usage())
         return exp
 
-    preds = await _through_cache(cache, cands, await _predict(models, state, node, cands, usages), exp)
+    preds = await _through_cache(cache, node, cands, await _predict(models, state, node, cands, usages), exp)
     items: list[ScoreInput] = []
     for j, (cand, pred) in enumerate(zip(cands, preds, strict=True)):
         if isinstance(pred, Prediction):
