@@ -242,6 +242,8 @@ def describe_validation(exc: RequestValidationError) -> str:
         where = ".".join(loc) or "body"
         if err.get("type") == "json_invalid":
             problems.append(f"body is not valid JSON ({err.get('ctx', {}).get('error', err.get('msg'))})")
+        elif not loc and err.get("type") in ("model_attributes_type", "missing"):
+            problems.append("the body must be a JSON object sent with Content-Type: application/json")
         else:
             problems.append(f"{where}: {err.get('msg')}")
     return "; ".join(problems) or "invalid request"

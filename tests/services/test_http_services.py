@@ -226,6 +226,20 @@ def test_a_body_that_is_not_json_is_refused(policy_service):
     assert_error(response, 422, "validation", "not valid JSON")
 
 
+@pytest.mark.parametrize(
+    ("content", "content_type"),
+    [(b"[]", "application/json"), (b'{"objective": "x"}', "text/plain"), (b"", "")],
+)
+def test_a_body_that_is_no_json_object_is_refused(policy_service, content, content_type):
+    response = httpx.post(
+        f"{policy_service.base_url}/v1/propose",
+        content=content,
+        headers={**auth(policy_service), "Content-Type": content_type},
+        timeout=10,
+    )
+    assert_error(response, 422, "validation", "the body must be a JSON object")
+
+
 def test_an_observation_that_is_no_tree_is_refused(policy_service):
     response = post(policy_service, "/v1/propose", {"objective": "x", "observation": "Service Unavailable"})
     assert_error(response, 422, "invalid_input", "observation has no elements")
