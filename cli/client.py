@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, NoReturn
@@ -241,17 +241,24 @@ def best_path(nodes: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return path
 
 
-def best_trajectory(api: SearchApi, job_id: str) -> tuple[str, list[str], float | None]:
-    """``(where it came from, actions, value)``: the best valuable trajectory, else the tree's best line."""
-    listing = api.json("GET", f"/v1/jobs/{job_id}/trajectories", f"job {job_id}", params={"kind": "valuable"})
-    items = listing.get("items", [])
-    if items:
-        best = max(items, key=lambda t: (t["value"], -len(t["steps"])))
+def choose_best(
+    valuable: list[dict[str, Any]], nodes: Callable[[], list[dict[str, Any]]]
+) -> tuple[str, list[str], float | None]:
+    """``(what it is, actions, value)``: the most valuable (then shortest) valuable trajectory, or,
+    when the search found none, the tree's best line (``nodes`` is only fetched then)."""
+    if valuable:
+        best = max(valuable, key=lambda t: (t["value"], -len(t["steps"])))
         return "best valuable trajectory", [s["action"] for s in best["steps"]], best["value"]
-    tree = api.json("GET", f"/v1/jobs/{job_id}/tree", f"job {job_id}")
-    path = best_path(tree["nodes"])
+    path = best_path(nodes())
     value = path[-1]["value"] if len(path) > 1 else None
     return "best line of the tree (no valuable trajectory)", [n["action"] for n in path[1:]], value
+
+
+def best_trajectory(api: SearchApi, job_id: str) -> tuple[str, list[str], float | None]:
+    listing = api.json("GET", f"/v1/jobs/{job_id}/trajectories", f"job {job_id}", params={"kind": "valuable"})
+    return choose_best(
+        listing.get("items", []), lambda: api.json("GET", f"/v1/jobs/{job_id}/tree", f"job {job_id}")["nodes"]
+    )
 
 
 def print_actions(title: str, actions: list[str], value: float | None) -> None:

@@ -31,7 +31,7 @@ import typer
 import uvicorn
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from cli.client import EXIT_INPUT, CliError, best_path, out, user_errors
+from cli.client import EXIT_INPUT, CliError, choose_best, out, print_actions, user_errors
 from common.cache import MemoryPageCache
 from common.db import session_factory
 from common.db.migrate import upgrade
@@ -344,15 +344,8 @@ def print_summary(
         highlight=False,
     )
     out.print(f"trajectories:    {len(valuable)} valuable, {rollback} rollback", highlight=False)
-    if valuable:
-        best = max(valuable, key=lambda t: (t.value, -len(t.steps)))
-        title, actions, value = "best trajectory", [s.action for s in best.steps], best.value
-    else:
-        path = best_path(tree)
-        title, actions, value = "best line of the tree", [n["action"] for n in path[1:]], path[-1]["value"]
-    out.print(f"{title} (value {value:.2f}):", highlight=False)
-    for i, action in enumerate(actions, start=1):
-        out.print(f"  {i}. {action}", highlight=False, markup=False)
+    title, actions, value = choose_best([t.model_dump() for t in valuable], lambda: tree)
+    print_actions(title, actions, value)
     if actions and actions[-1].startswith("stop"):
         answer = actions[-1][len("stop [") : -1]
         right = all(name.lower() in answer.lower() for name in site.task.must_include)

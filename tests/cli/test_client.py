@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
+from cli.client import choose_best
 from cli.main import app
 from common.actions import extract_action
 from example_site import load_site
@@ -172,3 +173,39 @@ def test_export_checks_its_output_path_first(tmp_path: Path) -> None:
     assert code == 2 and "does not exist" in text
     code, text = websynth("export", "-o", str(tmp_path / "x.jsonl"), "--kind", "best")
     assert code == 2 and "valuable or rollback" in text
+
+
+def node(
+    id_: int, parent: int | None, value: float, visits: int = 1, action: str | None = None, **extra
+) -> dict:
+    return {
+        "id": id_,
+        "parent_id": parent,
+        "value": value,
+        "visits": visits,
+        "action": action,
+        "terminal_reason": extra.get("terminal_reason"),
+    }
+
+
+def test_the_best_line_of_a_tree_skips_failed_children_and_breaks_ties_by_visits() -> None:
+    nodes = [
+        node(0, None, 0.5),
+        node(1, 0, 0.9, action="click [1]", terminal_reason="failed"),  # failed: never chosen
+        node(2, 0, 0.6, visits=1, action="click [2]"),
+        node(3, 0, 0.6, visits=4, action="click [3]"),
+        node(4, 3, 0.2, action="click [4]"),
+        node(5, 3, 0.7, action="stop [x]"),
+    ]
+    fetched = []
+    title, actions, value = choose_best([], lambda: fetched.append(1) or nodes)
+    assert actions == ["click [3]", "stop [x]"] and value == 0.7
+    assert title.startswith("best line of the tree") and fetched == [1]
+    trajectories = [
+        {"value": 0.8, "steps": [{"action": "a"}]},
+        {"value": 1.0, "steps": [{"action": "b"}, {"action": "c"}, {"action": "d"}]},
+        {"value": 1.0, "steps": [{"action": "e"}, {"action": "f"}]},
+    ]
+    title, actions, value = choose_best(trajectories, lambda: pytest.fail("the tree is not needed"))
+    assert (title, actions, value) == ("best valuable trajectory", ["e", "f"], 1.0)
+    assert choose_best([], lambda: [node(0, None, 0.0)])[1:] == ([], None)
