@@ -24,8 +24,8 @@ COPY browser_env ./browser_env
 COPY collection ./collection
 RUN pip install -e . \
     && useradd --create-home --uid 10001 websynth \
-    && mkdir -p /data \
-    && chown websynth /data
+    && mkdir -p /data/out \
+    && chown -R websynth /data
 USER websynth
 WORKDIR /data
 CMD ["websynth", "--help"]
