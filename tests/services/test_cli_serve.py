@@ -24,6 +24,15 @@ def test_serve_lists_the_four_model_commands():
         assert command in result.output
 
 
+def test_a_misconfigured_backend_is_one_clear_error(monkeypatch):
+    monkeypatch.delenv("WEBSYNTH_WORLD_MODEL__LLM__SCRIPT", raising=False)
+    monkeypatch.setenv("WEBSYNTH_WORLD_MODEL__LLM__BACKEND", "scripted")
+    result = CliRunner().invoke(app, ["serve", "world-model"])
+    assert result.exit_code == 2
+    assert "cannot start the world-model service" in result.output
+    assert "settings.script" in result.output and "WEBSYNTH_WORLD_MODEL__LLM__*" in result.output
+
+
 @pytest.mark.parametrize(
     ("command", "section", "role"),
     [
