@@ -131,3 +131,36 @@ def test_demo_mistakes_get_clear_messages(tmp_path: Path) -> None:
     assert code == 2 and "has no config.json" in text
     code, text = invoke("--model", "gpt5")
     assert code == 2 and "gpt5" in text
+
+
+# what the optional extras (local, browser, vllm) bring; `./websynth demo` installs none of them
+EXTRAS_ONLY = (
+    "torch",
+    "transformers",
+    "peft",
+    "accelerate",
+    "gguf",
+    "tokenizers",
+    "playwright",
+    "miniwob",
+    "vllm",
+)
+
+
+def test_the_scripted_demo_needs_only_the_core_install(tmp_path: Path) -> None:
+    """The README's first command sets up the core package only: nothing optional may be imported."""
+    block = "; ".join(f"sys.modules[{name!r}] = None" for name in EXTRAS_ONLY)  # import then fails
+    run = "from cli.main import app; app(['demo', '--iterations', '2'], prog_name='websynth')"
+    code = f"import sys; {block}; {run}"
+    env = {k: v for k, v in os.environ.items() if not k.startswith("WEBSYNTH_")}
+    done = subprocess.run(
+        [sys.executable, "-c", code],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=240,
+        env=env,
+        check=False,
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert (tmp_path / "websynth-out" / "sft.jsonl").is_file()
