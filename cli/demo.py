@@ -21,8 +21,8 @@ import logging
 import socket
 import threading
 import time
-from collections.abc import AsyncIterator
-from contextlib import ExitStack, asynccontextmanager
+from collections.abc import AsyncIterator, Iterator
+from contextlib import ExitStack, asynccontextmanager, contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -364,6 +364,18 @@ def print_summary(
     out.print(f"database:         {db.resolve()}", highlight=False, markup=False)
 
 
+@contextmanager
+def quiet_services() -> Iterator[None]:
+    """The services' per-call warnings would scroll the progress bar away; the summary counts failures."""
+    logger = logging.getLogger("services")
+    level = logger.level
+    logger.setLevel(logging.ERROR)
+    try:
+        yield
+    finally:
+        logger.setLevel(level)
+
+
 def demo(
     model: ModelChoice = typer.Option(
         ModelChoice.scripted,
@@ -387,8 +399,7 @@ def demo(
     reward_port: int = typer.Option(0, min=0, max=65535, help="the reward service's port (0: any free port)"),
 ) -> None:
     """Run the main job end to end on embedded defaults and write its tree and SFT data."""
-    logging.getLogger("services").setLevel(logging.ERROR)
-    with user_errors():
+    with user_errors(), quiet_services():
         if out_dir.exists() and not out_dir.is_dir():
             raise CliError(f"--out {out_dir} is a file; name a folder", EXIT_INPUT)
         if model is ModelChoice.scripted and model_path is not None:
@@ -419,7 +430,10 @@ def demo(
                 )
             )
             env = demo_environment(settings, JobStore(sessions))
-            asyncio.run(run_with_progress(service, env, job.id, iterations))
+            try:
+                asyncio.run(run_with_progress(service, env, job.id, iterations))
+            except KeyboardInterrupt:
+                raise CliError(f"interrupted; the partial tree is in {db}", 130) from None
         finished = service.get(job.id)
         if finished.status != "succeeded":
             raise CliError(f"the search {finished.status}: {finished.error or finished.stop_reason}")
