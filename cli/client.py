@@ -180,8 +180,15 @@ def _progress_text(job: dict[str, Any]) -> str:
     )
 
 
+BARS_UP_TO = 10  # more jobs than this share one bar
+POLLS_PER_TICK = 20  # a big bulk submission is polled in turns, not all at once
+
+
 def follow(api: SearchApi, job_ids: list[str], interval: float = 1.0) -> list[dict[str, Any]]:
-    """Poll the jobs until each has finished, with one progress bar per job; returns their last state."""
+    """Poll the jobs until each has finished, with a progress bar per job (one bar for many jobs).
+
+    Returns each job's last state, in the order given.
+    """
     last: dict[str, dict[str, Any]] = {}
     columns = (
         TextColumn("{task.description}"),
@@ -190,22 +197,35 @@ def follow(api: SearchApi, job_ids: list[str], interval: float = 1.0) -> list[di
         TextColumn("{task.fields[info]}"),
         TimeElapsedColumn(),
     )
+    per_job = len(job_ids) <= BARS_UP_TO
     with Progress(*columns, console=out, transient=False) as bars:
-        tasks = {jid: bars.add_task(f"job {jid[:8]}", total=None, info="queued") for jid in job_ids}
+        if per_job:
+            tasks = {jid: bars.add_task(f"job {jid[:8]}", total=None, info="queued") for jid in job_ids}
+        else:
+            overall = bars.add_task(f"{len(job_ids)} jobs", total=len(job_ids), info="queued")
+        turn = 0
         while True:
-            for jid in job_ids:
-                if jid in last and last[jid]["status"] in FINISHED:
-                    continue
-                job = api.json("GET", f"/v1/jobs/{jid}", f"job {jid}")
-                last[jid] = job
-                total = job["settings"].get("iterations")
-                done = job["progress"]["iterations"]
-                if job["status"] in FINISHED:  # a search may end early (goal, exhausted tree)
-                    total = done = max(done, 1)
-                bars.update(tasks[jid], total=total, completed=done, info=_progress_text(job))
-            if all(last[j]["status"] in FINISHED for j in job_ids):
+            waiting = [j for j in job_ids if last.get(j, {}).get("status") not in FINISHED]
+            if not waiting:
                 return [last[j] for j in job_ids]
-            time.sleep(interval)
+            batch = (
+                waiting if per_job else [waiting[(turn + k) % len(waiting)] for k in range(POLLS_PER_TICK)]
+            )
+            turn += POLLS_PER_TICK
+            for jid in dict.fromkeys(batch):
+                job = last[jid] = api.json("GET", f"/v1/jobs/{jid}", f"job {jid}")
+                if per_job:
+                    total, done = job["settings"].get("iterations"), job["progress"]["iterations"]
+                    if job["status"] in FINISHED:  # a search may end early (goal, exhausted tree)
+                        total = done = max(done, 1)
+                    bars.update(tasks[jid], total=total, completed=done, info=_progress_text(job))
+            if not per_job:
+                states = [last[j]["status"] if j in last else "queued" for j in job_ids]
+                counts = {name: states.count(name) for name in ("succeeded", "failed", "running", "queued")}
+                info = "  ".join(f"{n} {name}" for name, n in counts.items() if n)
+                bars.update(overall, completed=sum(s in FINISHED for s in states), info=info)
+            if any(last.get(j, {}).get("status") not in FINISHED for j in job_ids):
+                time.sleep(interval)
 
 
 def _report_finished(jobs: list[dict[str, Any]]) -> None:

@@ -1,6 +1,6 @@
 """A real search API for the client commands: uvicorn on a free port over a fresh SQLite database.
 
-The jobs it accepts run in a thread of the test process through the real runner, over the real
+The jobs it accepts run one at a time in a thread of the test process through the real runner, over the real
 roles on the example site's scripted backend (the model services and the Celery worker have their
 own tests; here they would only add processes).
 """
@@ -8,6 +8,7 @@ own tests; here they would only add processes).
 from __future__ import annotations
 
 import asyncio
+import queue
 import socket
 import threading
 import time
@@ -61,14 +62,17 @@ def search_api(tmp_path: Path) -> Iterator[Api]:
         reward=Reward(ScriptedBackend(scripted.reward), settings.reward),
         cache_factory=lambda claim: MemoryPageCache(world_model_id="scripted/example-site", job_id=claim.id),
     )
-    runs: list[threading.Thread] = []
+    # one worker: jobs run one after another in a thread, as a single `websynth worker` would run them
+    queued: queue.Queue[str | None] = queue.Queue()
 
-    def enqueue(job_id: str) -> None:
-        thread = threading.Thread(target=lambda: asyncio.run(run_job(job_id, env)), daemon=True)
-        runs.append(thread)
-        thread.start()
+    def work() -> None:
+        while (job_id := queued.get()) is not None:
+            asyncio.run(run_job(job_id, env))
 
-    app = create_app(settings, service=JobService(sessions, settings, enqueue))
+    worker = threading.Thread(target=work, daemon=True)
+    worker.start()
+
+    app = create_app(settings, service=JobService(sessions, settings, queued.put))
     sock = socket.socket()
     sock.bind(("127.0.0.1", 0))
     server = uvicorn.Server(uvicorn.Config(app, log_level="warning"))
@@ -81,8 +85,8 @@ def search_api(tmp_path: Path) -> Iterator[Api]:
     try:
         yield Api(f"http://127.0.0.1:{sock.getsockname()[1]}", TOKEN, settings)
     finally:
-        for run in runs:
-            run.join(timeout=60)
+        queued.put(None)
+        worker.join(timeout=120)
         server.should_exit = True
         thread.join(timeout=10)
         sock.close()

@@ -209,3 +209,26 @@ def test_the_best_line_of_a_tree_skips_failed_children_and_breaks_ties_by_visits
     title, actions, value = choose_best(trajectories, lambda: pytest.fail("the tree is not needed"))
     assert (title, actions, value) == ("best valuable trajectory", ["e", "f"], 1.0)
     assert choose_best([], lambda: [node(0, None, 0.0)])[1:] == ([], None)
+
+
+def test_following_many_jobs_shows_one_bar(search_api: Api, tmp_path: Path) -> None:
+    configs = [{**SITE.task_config(), "task_id": f"copy-{i}"} for i in range(12)]
+    tasks = tmp_path / "many.json"
+    tasks.write_text(json.dumps(configs))
+    code, text = websynth(
+        "submit",
+        str(tasks),
+        "--iterations",
+        "1",
+        "-f",
+        "--interval",
+        "0.05",
+        "--api",
+        search_api.url,
+        "--token",
+        search_api.token,
+    )
+    assert code == 0, text
+    assert text.count("submitted job") == 12
+    assert "12 jobs" in text and "12/12" in text
+    assert text.count(": succeeded (iterations)") == 12
