@@ -26,6 +26,7 @@ from common.prompts.templates import (
 )
 from common.prompts.textui import caption_messages, element_functionality_messages, state_transition_messages
 from common.prompts.world_model import (
+    WORLD_MODEL_END,
     PageParseError,
     extract_predicted_page,
     extract_predicted_url,
@@ -42,6 +43,7 @@ __all__ = [
     "STATE_TRANSITION",
     "TEMPLATES",
     "WORLD_MODEL",
+    "WORLD_MODEL_END",
     "Message",
     "PageParseError",
     "PromptTemplate",

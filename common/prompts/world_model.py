@@ -23,6 +23,8 @@ class PageParseError(ReplyParseError):
 
 _PHRASE = re.compile(r"in summary,?\s+the\s+next\s+web\s*page\s+observation\s+is", re.IGNORECASE)
 _FENCE = "```"
+# The paper's prompt tells the world model to end its prediction with this mark; roles stop on it.
+WORLD_MODEL_END = "[END]"
 _LANG_TAG = re.compile(r"[A-Za-z0-9_+.-]*")
 _END = re.compile(r"\s*\[END\]\s*$")
 _A11Y = re.compile(r"<a11y>(.*?)(?:</a11y>|$)", re.DOTALL | re.IGNORECASE)

@@ -83,10 +83,13 @@ class WorldModel:
                 temperature=self.settings.llm.temperature,
                 max_tokens=self.settings.llm.max_tokens,
                 seed=attempt_seed(req.seed, attempt),
+                stop=[prompts.WORLD_MODEL_END],
             )
             usage = usage + usage_of(generation)
             reply = generation.texts[0]
-            predicted, problem = self._read_page(reply)
+            # a reply that ended by itself or on [END] is whole even if its fence was left open
+            finished = generation.completions[0].finish_reason == "stop"
+            predicted, problem = self._read_page(reply, finished)
             if not problem:
                 url, source = self._next_url(req, action, reply)
                 return WorldModelResponse(
@@ -100,10 +103,10 @@ class WorldModel:
         raise RoleError(f"world model gave no usable page in {attempts} attempts; last: {problem}", usage)
 
     @staticmethod
-    def _read_page(reply: str) -> tuple[str, str]:
+    def _read_page(reply: str, finished: bool) -> tuple[str, str]:
         """``(page, "")`` when the reply holds a proper tree, else ``("", why not)``."""
         try:
-            page = prompts.extract_predicted_page(reply)
+            page = prompts.extract_predicted_page(reply, finished=finished)
             tree = parse_observation(page)
         except ValueError as exc:  # PageParseError or the tree parser's error, each with its reason
             return "", str(exc)

@@ -152,3 +152,20 @@ def test_a_stated_path_is_resolved_against_the_current_url(scripted, admin_page,
     resp = predict(rounds, admin_page, f"click [{admin_page.ids[0]}]")
     host = admin_page.url.split("/admin")[0]
     assert (resp.url, resp.url_source) == (f"{host}/admin/sales/order/", "model")
+
+
+def test_a_reply_stopped_on_end_keeps_its_page_though_the_fence_stays_open(scripted, admin_page, forum_page):
+    # The backend stops on the paper's [END] mark, so the closing fence written after it never
+    # arrives; the reply still ended by itself and holds the whole page.
+    reply = f"In summary, the next web page observation is ```\n{forum_page.observation}\n[END]```"
+    rounds = scripted([reply])
+    resp = predict(rounds, admin_page, f"click [{admin_page.ids[0]}]", retries=0)
+    assert resp.observation == forum_page.observation
+
+
+def test_a_reply_cut_at_the_token_limit_is_malformed(scripted, admin_page, forum_page):
+    rounds = scripted([f"In summary, the next web page observation is ```\n{forum_page.observation}"])
+    role = WorldModel(rounds.backend, WorldModelSettings(retries=0, llm={"max_tokens": 40}))
+    req = WorldModelRequest(observation=admin_page.observation, url=admin_page.url, action="go_back")
+    with pytest.raises(RoleError, match=r"cut off|token|incomplete|limit"):
+        asyncio.run(role.predict(req))
