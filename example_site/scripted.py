@@ -8,8 +8,9 @@ the paper's reply format, so the services parse these replies exactly as they pa
   ```click [id]```", choosing among the page's actions in ``site.json`` (and ``stop [answer]`` on
   the goal page) in an order fixed by the seed. Temperature is ignored: the order already varies
   with the seed, and a demo must repeat exactly.
-- ``world_model``: the next page of the graph with its ``URL:`` line; an action the graph does
-  not know leaves the page as it was (a click on something that does not navigate).
+- ``world_model``: the next page of the graph with its ``URL:`` line. Typing other words into a
+  search field still runs the site's one search; any other action the graph does not know
+  leaves the page as it was (a click on something that does not navigate).
 - ``reward``: "Reason: ...\\nScore: N" graded by progress toward the answer. The reward service
   also asks the same model for rollback reflections; those get a reflection ending in
   ``go_back``.
