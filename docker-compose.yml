@@ -102,7 +102,8 @@ services:
   # scale with `--scale worker=N`: no container_name, no host ports
   worker:
     <<: *app
-    command: ["websynth", "worker"]
+    # each worker runs this many jobs at once (prefork processes); scale out with --scale worker=N
+    command: ["websynth", "worker", "--concurrency", "${WORKER_CONCURRENCY:-1}"]
     stop_signal: SIGTERM
     stop_grace_period: 120s
     depends_on:

@@ -114,7 +114,7 @@ def test_the_worker_can_scale(resolved: dict) -> None:
     worker = resolved["services"]["worker"]
     assert "container_name" not in worker
     assert "ports" not in worker
-    assert worker["command"] == ["websynth", "worker"]
+    assert worker["command"][:2] == ["websynth", "worker"]
 
 
 def test_the_gpu_profile_reserves_a_gpu_for_vllm_with_the_adapters(resolved: dict, raw: dict) -> None:
