@@ -232,3 +232,18 @@ def test_following_many_jobs_shows_one_bar(search_api: Api, tmp_path: Path) -> N
     assert text.count("submitted job") == 12
     assert "12 jobs" in text and "12/12" in text
     assert text.count(": succeeded (iterations)") == 12
+
+
+def test_cancel_stops_a_running_job(search_api: Api) -> None:
+    auth = ["--api", search_api.url, "--token", search_api.token]
+    code, text = websynth("submit", "--example", "--iterations", "5000", *auth)
+    assert code == 0
+    job_id = text.split("submitted job ", 1)[1].split()[0]
+    code, text = websynth("cancel", job_id, *auth)
+    assert code == 0 and "(cancel requested)" in text
+    code, text = websynth("submit", "--example", "--iterations", "1", "-f", "--interval", "0.05", *auth)
+    assert code == 0  # the worker took the next job: the cancelled one has stopped
+    code, text = websynth("status", job_id, *auth)
+    assert code == 0 and f"{job_id} cancelled" in text
+    code, text = websynth("cancel", job_id, *auth)
+    assert code == 1 and "already finished" in text
