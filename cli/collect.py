@@ -11,18 +11,18 @@ from __future__ import annotations
 
 from contextlib import ExitStack
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
-from playwright.sync_api import Error as PlaywrightError
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from browser_env import BrowserEnv, EnvConfig, StaticServer, hosts_of
-from browser_env.launch import ChromiumNotFoundError, launch_chromium
-from collection import CollectConfig, StepEvent, TransitionStore, collect
 from common.db import make_engine, session_factory
 from common.db.migrate import upgrade
 from common.settings import Settings
+
+if TYPE_CHECKING:  # the browser extra is imported by the command itself: the core install lacks it
+    from browser_env import StaticServer
 
 EXAMPLE_SITE_HTML = Path(__file__).resolve().parents[1] / "example_site" / "html"
 
@@ -72,6 +72,18 @@ def collect_command(
 ) -> None:
     """Collect (page, action, next page) transitions by random exploration."""
     console = Console(stderr=True)
+    try:
+        from playwright.sync_api import Error as PlaywrightError
+
+        from browser_env import BrowserEnv, EnvConfig, StaticServer, hosts_of
+        from browser_env.launch import ChromiumNotFoundError, launch_chromium
+        from collection import CollectConfig, StepEvent, TransitionStore, collect
+    except ImportError as exc:
+        console.print(
+            f"[red]error:[/red] the browser extra is not installed ({exc.name} is missing): "
+            "run `pip install -e '.[browser]'` or `./websynth setup full`"
+        )
+        raise typer.Exit(2) from None
     if example_site and serve is not None:
         raise typer.BadParameter("use either --example-site or --serve", param_hint="--serve")
     root = EXAMPLE_SITE_HTML if example_site else serve

@@ -108,7 +108,9 @@ class WorldModelResponse(BaseModel):
 
 class RewardRequest(BaseModel):
     objective: str = Field(min_length=1)
-    trajectory: list[HistoryStep] = Field(default_factory=list, description="steps up to and including this one")
+    trajectory: list[HistoryStep] = Field(
+        default_factory=list, description="steps up to and including this one"
+    )
     observation: str = Field(min_length=1, description="the page the last action led to")
     url: str = ""
     seed: int | None = None
