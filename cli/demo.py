@@ -46,16 +46,13 @@ from common.settings import (
 )
 from example_site import Site, load_site
 from services.policy.app import create_app_from_settings as policy_app
-from services.policy.client import PolicyClient
 from services.reward.app import create_app_from_settings as reward_app
-from services.reward.client import RewardClient
-from services.search.adapters import CallLog, ServiceReflector, http_models
 from services.search.jobs import JobService
-from services.search.runner import JobKit, RunnerEnvironment, default_extractor, run_job
+from services.search.mcts import PageCache
+from services.search.runner import RunnerEnvironment, http_environment, run_job
 from services.search.schemas import JobCreate
 from services.search.store import ClaimedJob, JobStore
 from services.world_model.app import create_app_from_settings as world_model_app
-from services.world_model.client import WorldModelClient
 
 SCRIPTS = "example_site.scripted"
 SMOLLM2 = "SmolLM2-135M-Instruct"
@@ -226,29 +223,17 @@ def start_services(stack: ExitStack, settings: Settings, ports: Ports) -> dict[s
     return urls
 
 
+@asynccontextmanager
+async def memory_page_cache(
+    settings: Settings, claim: ClaimedJob, world_model_id: str
+) -> AsyncIterator[PageCache]:
+    """The embedded default: the page cache in memory instead of Redis."""
+    yield MemoryPageCache(world_model_id=world_model_id, scope="job", job_id=claim.id)
+
+
 def demo_environment(settings: Settings, store: JobStore) -> RunnerEnvironment:
-    """The worker's environment with the page cache in memory instead of Redis."""
-
-    @asynccontextmanager
-    async def open_kit(claim: ClaimedJob, calls: CallLog) -> AsyncIterator[JobKit]:
-        policy = PolicyClient(settings.policy.client_url(), timeout=settings.policy.llm.timeout_s)
-        world = WorldModelClient(
-            settings.world_model.client_url(), timeout=settings.world_model.llm.timeout_s
-        )
-        reward = RewardClient(settings.reward.client_url(), timeout=settings.reward.llm.timeout_s)
-        llm = settings.world_model.llm
-        cache = MemoryPageCache(world_model_id=f"{llm.backend}/{llm.model}", scope="job", job_id=claim.id)
-        try:
-            yield JobKit(
-                models=http_models(policy, world, reward, calls),
-                cache=cache,
-                reflector=ServiceReflector(reward.reflect, calls),
-            )
-        finally:
-            for client in (policy, world, reward):
-                await client.aclose()
-
-    return RunnerEnvironment(store=store, settings=settings, open_kit=open_kit, extract=default_extractor())
+    """The worker's environment, with the page cache in memory and the demo's SQLite store."""
+    return http_environment(settings, open_cache=memory_page_cache, store=store)
 
 
 # --- the run ---------------------------------------------------------------------------------------

@@ -237,8 +237,39 @@ async def world_model_identity(client: Any, settings: Settings) -> str:
         return f"{llm.backend}/{llm.model}"
 
 
-def http_environment(settings: Settings, sessions: sessionmaker[Session] | None = None) -> RunnerEnvironment:
-    """The production environment: the model services over HTTP, the page cache in Redis."""
+PageCacheOpener = Callable[[Settings, ClaimedJob, str], AbstractAsyncContextManager[PageCache | None]]
+
+
+@asynccontextmanager
+async def redis_page_cache(
+    settings: Settings, claim: ClaimedJob, world_model_id: str
+) -> AsyncIterator[PageCache]:
+    """The production page cache: Redis, one connection per job."""
+    redis = Redis.from_url(settings.redis_url)
+    try:
+        yield RedisPageCache(
+            redis,
+            namespace=settings.search.cache_namespace,
+            world_model_id=world_model_id,
+            scope=settings.search.cache_scope,
+            job_id=claim.id,
+            ttl_s=settings.search.cache_ttl_s,
+        )
+    finally:
+        await redis.aclose()
+
+
+def http_environment(
+    settings: Settings,
+    sessions: sessionmaker[Session] | None = None,
+    *,
+    open_cache: PageCacheOpener = redis_page_cache,
+    store: JobStore | None = None,
+) -> RunnerEnvironment:
+    """The model services over HTTP; the page cache in Redis unless ``open_cache`` says otherwise.
+
+    The embedded demo passes an opener of an in-memory cache and its SQLite store.
+    """
 
     @asynccontextmanager
     async def open_kit(claim: ClaimedJob, calls: CallLog) -> AsyncIterator[JobKit]:
@@ -248,28 +279,19 @@ def http_environment(settings: Settings, sessions: sessionmaker[Session] | None 
             s.world_model.client_url(), s.world_model.auth_token, timeout=s.world_model.llm.timeout_s
         )
         reward = RewardClient(s.reward.client_url(), s.reward.auth_token, timeout=s.reward.llm.timeout_s)
-        redis = Redis.from_url(s.redis_url)
         try:
-            cache = RedisPageCache(
-                redis,
-                namespace=s.search.cache_namespace,
-                world_model_id=await world_model_identity(world, s),
-                scope=s.search.cache_scope,
-                job_id=claim.id,
-                ttl_s=s.search.cache_ttl_s,
-            )
-            yield JobKit(
-                models=http_models(policy, world, reward, calls),
-                cache=cache,
-                reflector=ServiceReflector(reward.reflect, calls),
-            )
+            async with open_cache(s, claim, await world_model_identity(world, s)) as cache:
+                yield JobKit(
+                    models=http_models(policy, world, reward, calls),
+                    cache=cache,
+                    reflector=ServiceReflector(reward.reflect, calls),
+                )
         finally:
             for client in (policy, world, reward):
                 await client.aclose()
-            await redis.aclose()
 
     return RunnerEnvironment(
-        store=JobStore(sessions or process_sessions(settings.database_url)),
+        store=store or JobStore(sessions or process_sessions(settings.database_url)),
         settings=settings,
         open_kit=open_kit,
         extract=default_extractor(),
