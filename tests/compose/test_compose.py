@@ -210,3 +210,14 @@ def test_the_dockerfile_builds_the_project_as_a_non_root_user() -> None:
     users = [rest.strip() for word, rest in instructions if word == "USER"]
     assert users and users[-1] not in ("root", "0")
     assert re.search(r"pip install (-e )?\.", text)
+
+
+def test_rabbitmq_lets_a_job_hold_its_message_longer_than_a_job_may_run(resolved: dict) -> None:
+    """With acks_late a job's message stays unacknowledged for the whole run; RabbitMQ's default
+    consumer_timeout (30 min) would close the channel and hand a long job to a second worker."""
+    env = resolved["services"]["rabbitmq"]["environment"]
+    args = env["RABBITMQ_SERVER_ADDITIONAL_ERL_ARGS"].split()
+    timeout_ms = int(args[args.index("consumer_timeout") + 1])
+    worker_env = resolved["services"]["worker"]["environment"]
+    wall_time_s = float(worker_env.get("WEBSYNTH_SEARCH__WALL_TIME_S", Settings().search.wall_time_s))
+    assert timeout_ms > wall_time_s * 1000
