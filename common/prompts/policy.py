@@ -5,19 +5,47 @@ from __future__ import annotations
 import re
 from collections.abc import Sequence
 
+from common.actions import ActionParseError, parse_action
+from common.observation import ObservationError, compress_around, truncate
 from common.prompts.template import Message
 from common.prompts.templates import POLICY, PromptTemplate
 from common.schemas import HistoryStep
 
+# Earlier pages in the <step-i> blocks are cut down to what the step acted on, as the released
+# code's trace does (state_summary): eight full pages would overflow a 32k context, and the
+# current page is still given whole. Changing these changes every policy prompt: bump POLICY's
+# revision with them.
+HISTORY_WINDOW = 10  # elements kept on each side of the acted-on element (plus their ancestors)
+HISTORY_MAX_CHARS = 2000  # a step whose action names no element keeps its page's first lines
+
 _THINK_PREFIX = re.compile(r"^\s*let'?s think step[- ]by[- ]step\.?\s*", re.IGNORECASE)
 _ANSWER_PHRASE = re.compile(r"in summary,? the next action i will perform is", re.IGNORECASE)
+
+
+def history_observation(step: HistoryStep) -> str:
+    """The part of an earlier page a ``<step-i>`` block shows: the neighbourhood of the element the
+    step acted on (paper 3.1's local compression), or the page's first lines when it named none."""
+    try:
+        element_id = parse_action(step.action).element_id
+    except ActionParseError:
+        element_id = None
+    if element_id is not None:
+        try:
+            return compress_around(step.observation, element_id, HISTORY_WINDOW).render()
+        except ObservationError:  # the element is not on that page: fall back to its start
+            pass
+    return truncate(step.observation, max_chars=HISTORY_MAX_CHARS)
 
 
 def trajectory_blocks(history: Sequence[HistoryStep], template: PromptTemplate = POLICY) -> str:
     """One ``<step-i>`` block per earlier step, numbered from 1, oldest first."""
     return "\n".join(
         template.part(
-            "step", index=i, observation=step.observation, reasoning=step.reasoning, action=step.action
+            "step",
+            index=i,
+            observation=history_observation(step),
+            reasoning=step.reasoning,
+            action=step.action,
         )
         for i, step in enumerate(history, start=1)
     )

@@ -53,10 +53,11 @@ To be successful, it is very important to follow the following rules:
 
 # The paper's instruction template, with WebArena's "URL: {url}" line after the current
 # observation (webarena-conventions.md section 3.2; the paper's table has no URL). Steps are
-# numbered from 1: <step-1> is the first action taken from the start page.
+# numbered from 1: <step-1> is the first action taken from the start page. Revision 2: earlier
+# pages in the steps are locally compressed (common/prompts/policy.py, history_observation).
 POLICY = PromptTemplate(
     name="policy",
-    revision=1,
+    revision=2,
     system=POLICY_SYSTEM,
     user=(
         "OBJECTIVE:\n{objective}\n\n"

@@ -8,7 +8,9 @@ from pathlib import Path
 import pytest
 
 from common.actions import ActionType, extract_action
+from common.observation import parse_observation
 from common.prompts import POLICY, policy_messages, policy_reply
+from common.prompts.policy import HISTORY_MAX_CHARS, HISTORY_WINDOW, history_observation
 from common.schemas import HistoryStep
 
 
@@ -102,3 +104,39 @@ def test_reply_without_reasoning_stays_well_formed() -> None:
         policy_reply("", "go_back")
         == "Let's think step-by-step. In summary, the next action I will perform is ```go_back```"
     )
+
+
+def test_an_earlier_page_shows_the_neighbourhood_of_the_element_it_acted_on(transition) -> None:
+    page = parse_observation(transition["observation"])
+    target = page.interactive_elements()[len(page.interactive_elements()) // 2]
+    step = HistoryStep(
+        observation=transition["observation"], url=transition["url"], action=f"click [{target.id}]"
+    )
+    shown = history_observation(step)
+    lines = shown.split("\n")
+    full = transition["observation"].split("\n")
+    assert len(shown) < len(transition["observation"]) // 2  # a long admin page, cut down
+    assert lines[0] == full[0]  # the tab header stays
+    assert all(line in full for line in lines)  # a subset of the page's own lines, in order
+    assert [full.index(line) for line in lines] == sorted(full.index(line) for line in lines)
+    kept = parse_observation(shown)
+    assert kept.get(target.id) is not None
+    assert all(kept.get(a.id) is not None for a in target.ancestors())
+    at = next(i for i, e in enumerate(page.elements) if e is target)
+    window = [e.id for e in page.elements[at - HISTORY_WINDOW : at + HISTORY_WINDOW + 1]]
+    assert all(kept.get(i) is not None for i in window)
+
+
+def test_an_earlier_page_without_an_acted_element_keeps_its_first_whole_lines(transition) -> None:
+    for action in ("scroll [down]", "go_back", "click [999999999]"):
+        step = HistoryStep(observation=transition["observation"], url=transition["url"], action=action)
+        shown = history_observation(step)
+        assert 0 < len(shown) <= HISTORY_MAX_CHARS
+        assert transition["observation"].startswith(shown + "\n")  # whole lines only
+
+
+def test_the_step_blocks_carry_the_shortened_pages(transition) -> None:
+    step = HistoryStep(observation=transition["observation"], url=transition["url"], action="go_back")
+    user = policy_messages(transition["objective"], transition["observation"], transition["url"], [step])[1]
+    assert f"- OBSERVATION: {history_observation(step)}\n- REASON FOR ACTION:" in user["content"]
+    assert user["content"].count(transition["observation"]) == 1  # only the current page is whole

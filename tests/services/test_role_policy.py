@@ -7,6 +7,7 @@ import asyncio
 import pytest
 
 from common.prompts import policy_reply
+from common.prompts.policy import history_observation
 from common.schemas import HistoryStep, PolicyRequest
 from common.settings import PolicySettings
 from services.policy.role import Policy, reasoning_of
@@ -59,13 +60,14 @@ def test_prompt_has_objective_trajectory_observation_and_url_in_the_papers_layou
     assert "In summary, the next action I will perform is" in system["content"]
     text = user["content"]
     assert text.startswith(f"OBJECTIVE:\n{admin_page.objective}\n\nTRAJECTORY:\n<step-1>\n")
+    # earlier pages appear cut down to what each step acted on (common.prompts.history_observation)
     step1 = (
-        f"<step-1>\n- OBSERVATION: {earlier.observation}\n- REASON FOR ACTION: Open the catalog first.\n"
-        f"- ACTION: click [{earlier.ids[0]}]\n</step-1>"
+        f"<step-1>\n- OBSERVATION: {history_observation(history[0])}\n"
+        f"- REASON FOR ACTION: Open the catalog first.\n- ACTION: click [{earlier.ids[0]}]\n</step-1>"
     )
     step2 = (
         "<step-2>\n- OBSERVATION: "
-        + earlier.observation
+        + history_observation(history[1])
         + "\n- REASON FOR ACTION: Then go back.\n- ACTION: go_back\n</step-2>"
     )
     current = f"OBSERVATION:\n{admin_page.observation}\nURL: {admin_page.url}\n\nWhat's the next action?"
