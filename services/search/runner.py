@@ -39,6 +39,7 @@ from services.search.mcts import (
     TerminalReason,
     Tree,
     check_budget,
+    record,
     run_iteration,
 )
 from services.search.store import ClaimedJob, ClaimRefused, IterationWrite, JobStore, LeaseLost
@@ -181,11 +182,7 @@ async def _search(
             report = await run_iteration(tree, config, kit.models, kit.cache, progress.iterations)
             if report.selected is None:
                 return report.stop or StopReason.EXHAUSTED
-            progress.iterations = report.iteration + 1
-            progress.usage = progress.usage + report.usage
-            progress.goals += report.goals
-            progress.cache_hits += report.cache_hits
-            progress.cache_misses += report.cache_misses
+            record(progress, report, tree)
             write_started = time.perf_counter()
             cancel_requested = store.save_iteration(
                 claim.id,
