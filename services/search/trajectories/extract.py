@@ -14,6 +14,12 @@ A sibling S is failed when the search has evidence against it: it was scored (a 
 call says nothing about the action), it is not a ``stop`` (there is no going back from stopping),
 it leads to no valuable node, and either its value is below ``failure_threshold`` or it is a dead
 end (max depth, or unexpandable) whose value stays below ``trajectory_threshold``.
+
+A rollback also needs ``go_back`` at S to land on P, as WebArena's ``go_back`` (the browser's
+history back) would: S must be a navigation from P. A scroll, hover, text typed without Enter, a
+menu opened or a tab switched in place (S keeps P's URL, see the URL cache decision), a
+``go_back`` of its own or a tab action adds no history entry for P, so going back from there
+leaves P's site altogether; such a sample would teach the policy that go_back undoes it.
 """
 
 from __future__ import annotations
@@ -23,13 +29,27 @@ import itertools
 from dataclasses import dataclass, field
 from typing import Literal, Protocol, runtime_checkable
 
-from common.actions import ActionType
+from common.actions import ActionParseError, ActionType, parse_action
+from common.cache import normalise_url
 from common.schemas import HistoryStep, ReflectionRequest, ReflectionResponse, Usage
 from services.search.mcts.tree import Node, TerminalReason, Tree
 from services.search.trajectories.compare import Comparer
 from services.search.trajectories.prune import PruneResult, prune
 
 GO_BACK = ActionType.GO_BACK.value
+# Actions after which the browser's history back does not return to the page they were taken on.
+_NOT_NAVIGATIONS = frozenset(
+    {
+        ActionType.SCROLL,
+        ActionType.HOVER,
+        ActionType.GO_BACK,
+        ActionType.GO_FORWARD,
+        ActionType.NEW_TAB,
+        ActionType.TAB_FOCUS,
+        ActionType.CLOSE_TAB,
+        ActionType.STOP,
+    }
+)
 
 
 @runtime_checkable
@@ -139,6 +159,26 @@ def is_failed(node: Node, config: ExtractionConfig) -> bool:
     return dead_end and node.value < config.trajectory_threshold
 
 
+def go_back_returns(parent: Node, node: Node) -> bool:
+    """Whether ``go_back`` on ``node``'s page leads back to ``parent``'s (see the module docstring).
+
+    With both URLs known the URL must change (normalised, so a derived ``#ws-`` key counts as the
+    same page); without them the action kind decides.
+    """
+    try:
+        action = parse_action(node.action or "")
+    except ActionParseError:
+        return False
+    if action.type in _NOT_NAVIGATIONS or (action.type is ActionType.TYPE and not action.press_enter):
+        return False
+    if not (parent.url and node.url):
+        return True
+    try:
+        return normalise_url(parent.url) != normalise_url(node.url)
+    except ValueError:
+        return parent.url != node.url
+
+
 def reflection_request(tree: Tree, failed: Node, config: ExtractionConfig) -> ReflectionRequest:
     parent = tree[failed.parent_id]  # type: ignore[index]
     return ReflectionRequest(
@@ -164,6 +204,8 @@ def rollback_pairs(tree: Tree, valuable: list[Trajectory], config: ExtractionCon
             parent, correct = traj.node_path[i - 1], traj.node_path[i]
             for sibling in tree.children(parent):
                 if sibling.id == correct or sibling.id in on_paths or not is_failed(sibling, config):
+                    continue
+                if not go_back_returns(tree[parent], sibling):
                     continue
                 if (sibling.id, correct) not in seen:
                     seen.add((sibling.id, correct))
