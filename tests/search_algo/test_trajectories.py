@@ -120,8 +120,8 @@ def pruning_tree(site) -> Tree:
     b = tree.add_child(
         0, action="type [2255] [Yoga  Strap!] [1]", observation=renumber(page), value=0.8, visits=2
     )
-    tree.add_child(
-        b.id, action="click [1310]", observation=site.pages["product_sales"].observation, value=0.6
+    tree.add_child(  # on b's renumbered page, SALES is [2310]
+        b.id, action="click [2310]", observation=site.pages["product_sales"].observation, value=0.6
     )
     c = tree.add_child(0, action="click [12]", observation=site.pages["sales_menu"].observation, value=0.3)
     c1 = tree.add_child(
@@ -143,7 +143,8 @@ def test_prune_merges_duplicates_into_the_kept_sibling_and_repeats_into_the_pare
     assert tree.to_dict() == before  # the search tree is not touched
 
     # 1 ("yoga strap") is redundant with 4 ("Yoga  Strap!", more valuable): 4 is kept and adopts
-    # 2 and 3; 2 ("click [1310]") then duplicates 4's own "click [1310]" (5, more valuable).
+    # 2 and 3, their ids re-pointed at 4's renumbered page; 2 (now "click [2310]") then
+    # duplicates 4's own "click [2310]" (5, more valuable).
     # 7 repeats its parent 6's "click [12]": 7 goes, its child 8 moves up to 6.
     assert result.merged == {1: 4, 2: 5, 7: 6}
     assert result.resolve(2) == 5 and result.resolve(9) == 9
@@ -151,6 +152,7 @@ def test_prune_merges_duplicates_into_the_kept_sibling_and_repeats_into_the_pare
     assert pruned[4].children == [3, 5] and pruned[6].children == [8]
     assert pruned[8].parent_id == 6 and pruned[8].depth == 2
     assert pruned[3].parent_id == 4 and pruned[3].depth == 2
+    assert pruned[3].action == "click [2330]" and tree[3].action == "click [1330]"
     assert sorted(n.id for n in pruned) == [0, 3, 4, 5, 6, 8, 9, 10]
     Tree.from_nodes(pruned.objective, [n for n in pruned], sequential=False)  # links and depths consistent
     assert {n.id: n.children for n in Tree.from_dict(pruned.to_dict(), sequential=False)} == {

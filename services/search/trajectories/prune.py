@@ -8,13 +8,24 @@ The kept node of a sibling pair is the more valuable one (then the more visited,
 so merging never drops a goal page. The search tree itself is left untouched: pruning works on a
 copy that keeps the original node ids (so node paths still point at stored rows) and whose
 parent links and depths are consistent again afterwards. Failed children take no part.
+
+A moved child's action was proposed on the removed node's page, and a world model numbers the
+elements of each page it predicts afresh, so on the kept node's page the same id may name
+another element or none. Each moved action that names an element is re-pointed at the element
+with the same content on the kept page (``diff_observations``' id mapping), in the action and in
+the reasoning's ``[id]`` mentions; when some element has no counterpart there, the two nodes are
+not merged (a training sample must never click what its page does not show).
 """
 
 from __future__ import annotations
 
 import copy
+import dataclasses
+import re
 from dataclasses import dataclass, field
 
+from common.actions import Action, ActionParseError, parse_action
+from common.observation import diff_observations, parse_observation
 from services.search.mcts.tree import Node, Tree
 from services.search.trajectories.compare import ActionView, Comparer, TextSimilarityComparer
 
@@ -39,18 +50,62 @@ def _rank(node: Node) -> tuple[float, int, int]:
     return (node.value, node.visits, -node.id)
 
 
+Regrounding = dict[int, tuple[str, str]]  # child id -> (action, reasoning) on the kept page
+
+
+def reground(children: list[Node], old_page: str, new_page: str) -> Regrounding | None:
+    """The moved children's actions and reasonings re-pointed from ``old_page``'s element ids to
+    ``new_page``'s; None when a scored child acts on an element ``new_page`` does not show."""
+    targets: dict[int, Action] = {}
+    for child in children:
+        try:
+            action = parse_action(child.action or "")
+        except ActionParseError:
+            continue
+        if action.element_id is not None:
+            targets[child.id] = action
+    if not targets:
+        return {}
+    old, new = parse_observation(old_page), parse_observation(new_page)
+    on_old_page = {e.id for e in old.elements}
+    diff = diff_observations(old, new)
+    mapping = {
+        a.id: b.id for a, b in (*diff.unchanged, *diff.changed) if (a.role, a.name) == (b.role, b.name)
+    }
+    out: Regrounding = {}
+    for child in children:
+        action = targets.get(child.id)
+        if action is None or action.element_id not in on_old_page:
+            continue  # no element, or one its own page lacked: nothing to carry over
+        new_id = mapping.get(action.element_id)
+        if new_id is None:
+            if child.failed:
+                continue
+            return None
+        if new_id != action.element_id:
+            moved = dataclasses.replace(action, element_id=new_id)
+            reasoning = re.sub(rf"\[{re.escape(action.element_id)}\]", f"[{new_id}]", child.reasoning)
+            out[child.id] = (str(moved), reasoning)
+    return out
+
+
 class _Pruner:
     def __init__(self, tree: Tree, comparer: Comparer) -> None:
         self.tree = tree
         self.comparer = comparer
         self.merged: dict[int, int] = {}
 
-    def _adopt(self, new_parent: Node, loser: Node) -> None:
-        """Move ``loser``'s children under ``new_parent`` and drop ``loser``."""
+    def _regrounding(self, new_parent: Node, loser: Node) -> Regrounding | None:
+        return reground(self.tree.children(loser.id), loser.observation, new_parent.observation)
+
+    def _adopt(self, new_parent: Node, loser: Node, regrounding: Regrounding) -> None:
+        """Move ``loser``'s children under ``new_parent`` (actions re-pointed) and drop ``loser``."""
         parent = self.tree[loser.parent_id]  # type: ignore[index]
         parent.children.remove(loser.id)
         for cid in loser.children:
             child = self.tree[cid]
+            if cid in regrounding:
+                child.action, child.reasoning = regrounding[cid]
             child.parent_id = new_parent.id
             self._shift(child, new_parent.depth + 1 - child.depth)
             new_parent.children.append(cid)
@@ -74,8 +129,10 @@ class _Pruner:
         for cid in list(node.children):
             child = self.tree[cid]
             if not child.failed and child.action and await self.comparer.redundant(_view(node), _view(child)):
-                self._adopt(node, child)
-                return True
+                regrounding = self._regrounding(node, child)
+                if regrounding is not None:
+                    self._adopt(node, child, regrounding)
+                    return True
         return False
 
     async def _merge_siblings(self, node: Node) -> bool:
@@ -87,8 +144,10 @@ class _Pruner:
             for other in kept:
                 if await self.comparer.redundant(_view(other), _view(child)):
                     winner, loser = (other, child) if _rank(other) >= _rank(child) else (child, other)
-                    self._adopt(winner, loser)
-                    return True
+                    regrounding = self._regrounding(winner, loser)
+                    if regrounding is not None:
+                        self._adopt(winner, loser, regrounding)
+                        return True
             kept.append(child)
         return False
 
