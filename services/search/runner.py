@@ -12,6 +12,7 @@ Resuming is the normal path, not a special case: every run loads whatever tree t
 
 from __future__ import annotations
 
+import asyncio
 import logging
 import time
 import traceback
@@ -27,6 +28,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from common.cache import RedisPageCache
 from common.db import JobStatus, make_engine, session_factory
 from common.settings import Settings
+from services._client import ServiceError
 from services.policy.client import PolicyClient
 from services.reward.client import RewardClient
 from services.search.adapters import CallLog, ServiceReflector, http_models, role_models
@@ -224,6 +226,37 @@ def process_sessions(url: str) -> sessionmaker[Session]:
     return session_factory(_engines[url])
 
 
+SERVE_COMMANDS = {"policy": "policy", "world_model": "world-model", "reward": "reward"}
+
+
+class ModelServiceDown(RuntimeError):
+    """A model service that does not answer its health check when a job starts."""
+
+
+async def require_services(clients: dict[str, Any], settings: Settings) -> None:
+    """Fail the job at once, naming the service and how to start it, when a model service is down.
+
+    Without this, a job whose world model (say) is down still "succeeds": every child is recorded
+    as failed and the search stops with an exhausted tree and no trajectories, which reads as a
+    bad task rather than a missing service.
+    """
+    checks = await asyncio.gather(*(c.health() for c in clients.values()), return_exceptions=True)
+    problems = []
+    for role, outcome in zip(clients, checks, strict=True):
+        if isinstance(outcome, ServiceError):
+            url = getattr(settings, role).client_url()
+            name = role.replace("_", " ")
+            problems.append(
+                f"the {name} service at {url} does not answer ({outcome}): start it with "
+                f"`websynth serve {SERVE_COMMANDS[role]}`, "
+                f"or set WEBSYNTH_{role.upper()}__URL to where it runs"
+            )
+        elif isinstance(outcome, BaseException):
+            raise outcome
+    if problems:
+        raise ModelServiceDown("; ".join(problems))
+
+
 async def world_model_identity(client: Any, settings: Settings) -> str:
     """The identity the URL cache keys on: what the world model service says it serves."""
     try:
@@ -277,6 +310,7 @@ def http_environment(
         )
         reward = RewardClient(s.reward.client_url(), s.reward.auth_token, timeout=s.reward.llm.timeout_s)
         try:
+            await require_services({"policy": policy, "world_model": world, "reward": reward}, s)
             async with open_cache(s, claim, await world_model_identity(world, s)) as cache:
                 yield JobKit(
                     models=http_models(policy, world, reward, calls),
