@@ -23,7 +23,7 @@ from rich.table import Table
 
 from common.settings import Settings
 from services.search.schemas import SearchOptions
-from services.search.tasks_io import TaskFileError, config_jobs, parse_task_file
+from services.search.tasks_io import ConfigRejection, TaskFileError, config_jobs, parse_task_file
 
 FINISHED = {"succeeded", "failed", "cancelled"}
 EXIT_REFUSED, EXIT_INPUT, EXIT_UNREACHABLE = 1, 2, 3
@@ -154,10 +154,38 @@ def read_task_file(path: Path) -> bytes:
         raise CliError(f"task file {path}: {exc}", EXIT_INPUT) from exc
     jobs, rejected = config_jobs(configs, SearchOptions())
     if not jobs:  # a file with some usable configs goes on: the API lists the others it skips
-        reasons = "; ".join(f"config {r.index}: {r.reason}" for r in rejected[:5]) or "it holds no configs"
-        more = f" (and {len(rejected) - 5} more)" if len(rejected) > 5 else ""
-        raise CliError(f"task file {path} has no usable task config: {reasons}{more}", EXIT_INPUT)
+        message = f"task file {path} has no usable task config: {_grouped_reasons(rejected)}"
+        if any(r.reason.startswith("no start page") for r in rejected):
+            message += ". " + NO_START_PAGE_HINT
+        raise CliError(message, EXIT_INPUT)
     return body
+
+
+NO_START_PAGE_HINT = (
+    "WebArena's own configs name only the start_url: record each start page's accessibility-tree "
+    "text into 'state' (as the records of initial_states.jsonl have it), or submit one task with "
+    "--objective, --start-page FILE and --start-url URL."
+)
+
+
+def _grouped_reasons(rejected: list[ConfigRejection]) -> str:
+    """One entry per distinct reason with the configs it applies to, so 165 alike read as one line."""
+    if not rejected:
+        return "it holds no configs"
+    groups: dict[str, list[int]] = {}
+    for r in rejected:
+        groups.setdefault(r.reason, []).append(r.index)
+    parts = []
+    for reason, indices in groups.items():
+        if len(indices) == 1:
+            which = f"config {indices[0]}"
+        elif len(indices) == len(rejected) > 2:
+            which = f"all {len(indices)} configs"
+        else:
+            shown = ", ".join(map(str, indices[:5]))
+            which = f"configs {shown}" + (f" and {len(indices) - 5} more" if len(indices) > 5 else "")
+        parts.append(f"{which}: {reason}")
+    return "; ".join(parts)
 
 
 def read_page(path: Path) -> str:
