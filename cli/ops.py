@@ -6,6 +6,8 @@ on the database, the broker and the queue without further flags.
 
 from __future__ import annotations
 
+import os
+
 import typer
 
 from common.settings import Settings
@@ -36,10 +38,16 @@ def worker(
     concurrency: int = typer.Option(1, min=1, help="jobs run at once by this worker"),
     pool: str = typer.Option("prefork", help="prefork (one process per job), solo or threads"),
     queue: str | None = typer.Option(None, help="queue to consume (default: WEBSYNTH_SEARCH__QUEUE)"),
-    name: str = typer.Option("search@%h", help="node name; %h is the host name"),
+    name: str | None = typer.Option(
+        None, help="node name; %h is the host name (default: search-<pid>@%h, unique on this host)"
+    ),
 ) -> None:
     """Start a Celery worker that runs search jobs (scale out by starting more)."""
     from services.search.worker import app, settings
+
+    # Two workers with one node name on one host cannot both hold its exclusive control queue
+    # (the second dies with RESOURCE_LOCKED), so the default name carries the process id.
+    name = name or f"search-{os.getpid()}@%h"
 
     app.worker_main(
         [
