@@ -17,8 +17,8 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
+from cli.ops import upgrade_or_exit
 from common.db import make_engine, session_factory
-from common.db.migrate import upgrade
 from common.settings import Settings
 
 if TYPE_CHECKING:  # the browser extra is imported by the command itself: the core install lacks it
@@ -106,7 +106,7 @@ def collect_command(
             seed=seed,
             words=typed,
         )
-        upgrade(db_url)
+        upgrade_or_exit(db_url)
         engine = make_engine(db_url)
         stack.callback(engine.dispose)
         store = TransitionStore(session_factory(engine))

@@ -68,11 +68,26 @@ def db_upgrade(
     url: str | None = typer.Option(None, help="database URL (default: WEBSYNTH_DATABASE_URL)"),
 ) -> None:
     """Migrate the database to ``revision`` (alembic upgrade head)."""
+    target = url or Settings().database_url
+    upgrade_or_exit(target, revision, configure_logging=True)
+    typer.echo(f"database at revision {revision}: {target.rsplit('@', 1)[-1]}")
+
+
+def upgrade_or_exit(url: str, revision: str = "head", *, configure_logging: bool = False) -> None:
+    """Migrate ``url``; a database that cannot be reached is one line and exit code 2, no traceback."""
+    from sqlalchemy.exc import DBAPIError
+
+    from common.db.errors import database_problem
     from common.db.migrate import upgrade
 
-    target = url or Settings().database_url
-    upgrade(target, revision, configure_logging=True)
-    typer.echo(f"database at revision {revision}: {target.rsplit('@', 1)[-1]}")
+    try:
+        upgrade(url, revision, configure_logging=configure_logging)
+    except DBAPIError as exc:
+        problem = database_problem(exc, url)
+        if problem is None:
+            raise
+        typer.echo(f"error: {problem}", err=True)
+        raise typer.Exit(2) from None
 
 
 def register(app: typer.Typer, serve_app: typer.Typer, *_: typer.Typer) -> None:

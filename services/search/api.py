@@ -6,15 +6,18 @@ when ``WEBSYNTH_SEARCH__AUTH_TOKEN`` is set; ``/healthz``, ``/metrics`` and the 
 
 # No ``from __future__ import annotations``: FastAPI reads the endpoint annotations at runtime.
 
+import logging
 from typing import Annotated, Literal
 
-from fastapi import Depends, FastAPI, Query, Request
+from fastapi import Depends, FastAPI, Path, Query, Request
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse, Response, StreamingResponse
 from prometheus_client import CONTENT_TYPE_LATEST, Counter
 from sqlalchemy import text
+from sqlalchemy.exc import DBAPIError
 
 from common.db import make_engine, session_factory
+from common.db.errors import database_problem
 from common.schemas import ErrorBody
 from common.settings import Settings, get_settings
 from services.http import (
@@ -35,6 +38,7 @@ from services.search.schemas import (
     JobStatusName,
     JobSummary,
     SearchOptions,
+    StoredText,
     TrajectoryList,
     TreeView,
 )
@@ -53,7 +57,11 @@ ERRORS = {
         503: "the job queue or the database is unreachable",
     }.items()
 }
+log = logging.getLogger(__name__)
 TrajectoryKindName = Literal["valuable", "rollback"]
+MAX_OFFSET = 2**63 - 1  # the database's OFFSET is a 64-bit integer
+# Ids and filters are compared with stored text, which holds no NUL: one is refused, not sent on.
+JobId = Annotated[StoredText, Path()]
 
 
 def create_app(settings: Settings | None = None, service: JobService | None = None) -> FastAPI:
@@ -84,6 +92,17 @@ def create_app(settings: Settings | None = None, service: JobService | None = No
         if exc.status == 422:
             rejected.inc()
         return error_response(exc.status, exc.detail, exc.kind)
+
+    @app.exception_handler(DBAPIError)
+    async def on_database_error(_: Request, exc: DBAPIError) -> JSONResponse:
+        """A database that is down, missing or not migrated is a 503 that says so, not a 500."""
+        problem = database_problem(exc, settings.database_url)
+        if problem is None:
+            log.error("database error", exc_info=exc)
+            metrics.error("internal")
+            return error_response(500, f"internal error ({type(exc).__name__})", "internal")
+        metrics.error("unavailable")
+        return error_response(503, problem, "unavailable")
 
     auth = [Depends(bearer_auth(settings.search.auth_token))]
 
@@ -147,9 +166,9 @@ def create_app(settings: Settings | None = None, service: JobService | None = No
     @app.get("/v1/jobs", dependencies=auth, responses=ERRORS, tags=["jobs"], summary="List jobs")
     def list_jobs(
         status: JobStatusName | None = None,
-        task_id: str | None = None,
+        task_id: StoredText | None = None,
         limit: Annotated[int, Query(ge=1, le=500)] = 50,
-        offset: Annotated[int, Query(ge=0)] = 0,
+        offset: Annotated[int, Query(ge=0, le=MAX_OFFSET)] = 0,
     ) -> JobPage:
         return service.list_jobs(status=status, task_id=task_id, limit=limit, offset=offset)
 
@@ -160,7 +179,7 @@ def create_app(settings: Settings | None = None, service: JobService | None = No
         tags=["jobs"],
         summary="One job with its progress and cost",
     )
-    def get_job(job_id: str) -> JobDetail:
+    def get_job(job_id: JobId) -> JobDetail:
         return service.get(job_id)
 
     @app.post(
@@ -170,7 +189,7 @@ def create_app(settings: Settings | None = None, service: JobService | None = No
         tags=["jobs"],
         summary="Cancel a job (a running one stops after its current iteration)",
     )
-    def cancel(job_id: str) -> JobDetail:
+    def cancel(job_id: JobId) -> JobDetail:
         return service.cancel(job_id)
 
     @app.get(
@@ -180,7 +199,7 @@ def create_app(settings: Settings | None = None, service: JobService | None = No
         tags=["results"],
         summary="The job's search tree",
     )
-    def tree(job_id: str) -> TreeView:
+    def tree(job_id: JobId) -> TreeView:
         return service.tree(job_id)
 
     @app.get(
@@ -190,7 +209,7 @@ def create_app(settings: Settings | None = None, service: JobService | None = No
         tags=["results"],
         summary="The valuable and rollback trajectories extracted from the tree",
     )
-    def trajectories(job_id: str, kind: TrajectoryKindName | None = None) -> TrajectoryList:
+    def trajectories(job_id: JobId, kind: TrajectoryKindName | None = None) -> TrajectoryList:
         return service.trajectories(job_id, kind)
 
     @app.get(
@@ -202,7 +221,7 @@ def create_app(settings: Settings | None = None, service: JobService | None = No
         summary="One job's trajectories as SFT JSON Lines",
     )
     def export_job(
-        job_id: str, kind: TrajectoryKindName | None = None, min_value: float | None = None
+        job_id: JobId, kind: TrajectoryKindName | None = None, min_value: float | None = None
     ) -> StreamingResponse:
         lines = service.export_lines(job_id=job_id, kind=kind, min_value=min_value)
         return StreamingResponse(lines, media_type=JSONL)
@@ -218,7 +237,7 @@ def create_app(settings: Settings | None = None, service: JobService | None = No
     def export_all(
         kind: TrajectoryKindName | None = None,
         status: JobStatusName | None = None,
-        task_id: str | None = None,
+        task_id: StoredText | None = None,
         min_value: float | None = None,
     ) -> StreamingResponse:
         lines = service.export_lines(kind=kind, status=status, task_id=task_id, min_value=min_value)
