@@ -35,6 +35,7 @@ from services.search.schemas import (
     TreeView,
 )
 from services.search.tasks_io import TaskFileError, config_jobs, parse_task_file
+from services.search.trajectories.export import messages_key
 
 
 class JobError(Exception):
@@ -204,7 +205,8 @@ class JobService:
         task_id: str | None = None,
         min_value: float | None = None,
     ) -> Iterator[str]:
-        """SFT records as JSON Lines: one record per trajectory step, ``messages`` + metadata.
+        """SFT records as JSON Lines: one record per distinct trajectory step of a job, ``messages``
+        + metadata (see ``services.search.trajectories.export`` on the de-duplication).
 
         TRL's SFTTrainer reads the ``messages`` column as a conversational dataset; LLaMA-Factory
         reads it with ``"formatting": "sharegpt"`` and openai-style tags.
@@ -229,10 +231,17 @@ class JobService:
         query = query.order_by(Job.created_at, Job.id, Trajectory.ordinal).execution_options(yield_per=100)
 
         def stream() -> Iterator[str]:
+            seen: set[bytes] = set()  # one job's chats: a step shared by trajectories goes out once
+            job = None
             with self.sessions() as session:
                 for row, row_task_id in session.execute(query):
+                    if row.job_id != job:
+                        job, seen = row.job_id, set()
                     for record in sft_records(row, row_task_id):
-                        yield json.dumps(record, ensure_ascii=False) + "\n"
+                        key = messages_key(record["messages"])
+                        if key not in seen:
+                            seen.add(key)
+                            yield json.dumps(record, ensure_ascii=False) + "\n"
 
         return stream()
 

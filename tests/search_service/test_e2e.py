@@ -78,11 +78,14 @@ def test_rest_job_completes_with_tree_in_postgres_cache_hits_and_sft_export(make
             assert t["steps"][0]["action"] == "go_back"
     assert done["progress"]["trajectories"] == len(items)
 
-    # The SFT export: one valid system/user/assistant record per trajectory step.
+    # The SFT export: one valid system/user/assistant record per distinct trajectory step (a step
+    # that trajectories share, e.g. a common prefix, goes out once).
     export = stack.api.get(f"/v1/jobs/{job['id']}/export.jsonl")
     assert export.status_code == 200 and export.headers["content-type"].startswith("application/jsonl")
     records = [json.loads(line) for line in export.text.splitlines()]
-    assert len(records) == sum(len(t["steps"]) for t in items)
+    chats = [json.dumps(r["messages"], sort_keys=True) for r in records]
+    assert len(set(chats)) == len(chats)
+    assert set(chats) == {json.dumps(s["messages"], sort_keys=True) for t in items for s in t["steps"]}
     for record in records:
         validate_record(record)
         assert record["job_id"] == job["id"] and record["task_id"] == "task-1"

@@ -6,10 +6,17 @@ Each record's ``messages`` are the policy prompt exactly as the policy service b
 will perform is ```...```"). TRL's SFTTrainer reads the ``messages`` column as a conversational
 dataset; LLaMA-Factory reads it with ``"formatting": "sharegpt"`` and the openai-style tags
 (see docs/architecture.md). The other fields are metadata for filtering and tracing.
+
+A step shared by several trajectories of one tree (the common prefix of valuable paths that part
+below it; the go_back turn of a failed sibling beside several valuable children) gives the very
+same chat each time. It is exported once, with the first trajectory's indices: a repeat adds no
+information and would weight a tree's shallow steps by the number of targets below them. The
+stored trajectories stay whole.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 from collections.abc import Iterable, Iterator
 from typing import IO, Any
@@ -25,14 +32,26 @@ def step_messages(objective: str, step: TrajectoryStep) -> list[dict[str, str]]:
     return [*prompt, {"role": "assistant", "content": policy_reply(step.reasoning, step.action)}]
 
 
+def messages_key(messages: list[dict[str, str]]) -> bytes:
+    """A digest that is equal for equal chats (what the export de-duplicates on)."""
+    return hashlib.sha256(json.dumps(messages, ensure_ascii=False, sort_keys=True).encode()).digest()
+
+
 def sft_records(
     objective: str, trajectories: Iterable[Trajectory], **metadata: Any
 ) -> Iterator[dict[str, Any]]:
-    """One record per step; ``metadata`` (job_id, task_id, ...) is copied into every record."""
+    """One record per distinct step (the trajectories are one tree's); ``metadata`` (job_id,
+    task_id, ...) is copied into every record."""
+    seen: set[bytes] = set()
     for t_index, traj in enumerate(trajectories):
         for s_index, step in enumerate(traj.steps):
+            messages = step_messages(objective, step)
+            key = messages_key(messages)
+            if key in seen:
+                continue
+            seen.add(key)
             yield {
-                "messages": step_messages(objective, step),
+                "messages": messages,
                 **metadata,
                 "kind": traj.kind,
                 "trajectory_index": t_index,
