@@ -8,11 +8,15 @@ edges, so a payload here is always the exact text a model reads or writes.
 
 from __future__ import annotations
 
-from typing import Generic, TypeVar
+from typing import Annotated, Generic, TypeVar
 
 from pydantic import BaseModel, Field
 
 T = TypeVar("T")
+
+# A sampling seed every backend can take: torch's generator and vLLM/OpenAI seeds are 64-bit, and a
+# seed outside that range would fail inside the backend instead of being refused with a reason.
+Seed = Annotated[int, Field(ge=-(2**63), le=2**63 - 1)]
 
 
 class Usage(BaseModel):
@@ -54,7 +58,7 @@ class PolicyRequest(BaseModel):
     url: str = ""
     history: list[HistoryStep] = Field(default_factory=list)
     k: int | None = Field(default=None, ge=1, le=32, description="distinct candidates wanted")
-    seed: int | None = None
+    seed: Seed | None = None
     temperature: float | None = Field(default=None, ge=0.0, le=2.0)
 
 
@@ -92,7 +96,7 @@ class WorldModelRequest(BaseModel):
     action: str = Field(min_length=1)
     objective: str = ""
     url_history: list[str] = Field(default_factory=list, description="earlier URLs, oldest first (go_back)")
-    seed: int | None = None
+    seed: Seed | None = None
 
 
 class WorldModelResponse(BaseModel):
@@ -113,7 +117,7 @@ class RewardRequest(BaseModel):
     )
     observation: str = Field(min_length=1, description="the page the last action led to")
     url: str = ""
-    seed: int | None = None
+    seed: Seed | None = None
 
 
 class RewardResponse(BaseModel):
@@ -165,7 +169,7 @@ class ReflectionRequest(BaseModel):
     failed_reasoning: str = ""
     failed_observation: str = Field(min_length=1, description="the page the failed action led to")
     failed_url: str = ""
-    seed: int | None = None
+    seed: Seed | None = None
 
 
 class ReflectionResponse(BaseModel):

@@ -8,13 +8,24 @@ worker's own defaults are when it is picked up (or picked up again after a crash
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, Field
+from pydantic import AfterValidator, BaseModel, Field
 
+from common.schemas import Seed
 from common.settings import SearchSettings
 
 JobStatusName = Literal["queued", "running", "succeeded", "failed", "cancelled"]
+
+
+def storable(value: str) -> str:
+    """Refuse text the job store cannot keep: PostgreSQL text and jsonb hold no NUL character."""
+    if "\x00" in value:
+        raise ValueError("must not contain NUL (\\u0000) characters")
+    return value
+
+
+StoredText = Annotated[str, AfterValidator(storable)]
 
 
 class Budgets(BaseModel):
@@ -29,7 +40,7 @@ class Budgets(BaseModel):
 class SearchOptions(Budgets):
     """Budgets plus the knobs that shape one search."""
 
-    seed: int | None = None
+    seed: Seed | None = None
     k: int | None = Field(default=None, ge=1, le=32, description="distinct candidate actions per expansion")
     exploration: float | None = Field(default=None, ge=0.0, le=100.0, description="UCB epsilon")
     value_threshold: float | None = Field(default=None, ge=0.0, le=1.0)
@@ -57,10 +68,12 @@ class SearchOptions(Budgets):
 class JobCreate(SearchOptions):
     """One search task: what to achieve, from which page."""
 
-    objective: str = Field(min_length=1, max_length=10_000)
-    start_url: str = Field(default="", max_length=10_000)
-    observation: str = Field(min_length=1, description="the start page as WebArena accessibility-tree text")
-    task_id: str | None = Field(default=None, max_length=128)
+    objective: StoredText = Field(min_length=1, max_length=10_000)
+    start_url: StoredText = Field(default="", max_length=10_000)
+    observation: StoredText = Field(
+        min_length=1, description="the start page as WebArena accessibility-tree text"
+    )
+    task_id: StoredText | None = Field(default=None, max_length=128)
 
 
 class Progress(BaseModel):

@@ -11,6 +11,7 @@ one job per intent).
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -39,20 +40,47 @@ class ConfigRejection:
     reason: str
 
 
+def _reject_constant(name: str) -> None:
+    raise ValueError(f"{name} is not a JSON number")
+
+
+def _loads(text: str) -> Any:
+    """``json.loads`` that refuses what Python reads but no JSON store keeps (NaN, Infinity).
+
+    Besides ``JSONDecodeError`` it raises ``ValueError`` (a non-standard constant, an integer
+    longer than Python converts) and ``RecursionError`` (nesting deeper than the parser goes).
+    """
+    return json.loads(text, parse_constant=_reject_constant)
+
+
+def _read(text: str) -> Any:
+    try:
+        return _loads(text)
+    except RecursionError as exc:
+        raise TaskFileError("the task-config file is nested too deeply") from exc
+    except json.JSONDecodeError:
+        raise
+    except ValueError as exc:
+        raise TaskFileError(f"the task-config file holds an unusable value: {exc}") from exc
+
+
 def parse_task_file(body: bytes | str) -> list[Any]:
     """The configs of a task-config file, in order (not yet validated)."""
-    text = body.decode("utf-8-sig") if isinstance(body, bytes) else body
+    try:
+        text = body.decode("utf-8-sig") if isinstance(body, bytes) else body
+    except UnicodeDecodeError as exc:
+        raise TaskFileError(f"the task-config file is not UTF-8 text: {exc}") from exc
     if not text.strip():
         raise TaskFileError("the task-config file is empty")
     try:
-        data = json.loads(text)
+        data = _read(text)
     except json.JSONDecodeError as whole_error:
         data = []
         for number, line in enumerate(text.splitlines(), start=1):
             if not line.strip():
                 continue
             try:
-                data.append(json.loads(line))
+                data.append(_read(line))
             except json.JSONDecodeError as exc:
                 raise TaskFileError(
                     f"not JSON ({whole_error.msg} at line {whole_error.lineno}) "
@@ -89,9 +117,40 @@ def _task_id(config: Any) -> str | None:
     return None
 
 
+def _text_problem(text: str) -> str | None:
+    if "\x00" in text:
+        return "a NUL (\\u0000) character"
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError:
+        return "a lone UTF-16 surrogate (an escape like \\ud800 without its pair)"
+    return None
+
+
+def _unstorable(value: Any, where: str = "config") -> str | None:
+    """Why ``value`` cannot be kept in the jobs table's jsonb column, or None when it can."""
+    if isinstance(value, str):
+        problem = _text_problem(value)
+        return f"{where} holds {problem}" if problem else None
+    if isinstance(value, float) and not math.isfinite(value):
+        return f"{where} holds the number {value}, which JSON cannot store"
+    items = value.items() if isinstance(value, dict) else enumerate(value) if isinstance(value, list) else ()
+    for key, item in items:
+        key_problem = _text_problem(key) if isinstance(key, str) else None
+        if key_problem:
+            return f"{where} has a key with {key_problem}"
+        problem = _unstorable(item, f"{where}.{key}")
+        if problem:
+            return problem
+    return None
+
+
 def _jobs_of(config: Any, options: SearchOptions) -> list[JobCreate]:
     if not isinstance(config, dict):
         raise _Rejected(f"a task config must be a JSON object, got {type(config).__name__}")
+    problem = _unstorable(config)
+    if problem:
+        raise _Rejected(problem)
     state = config.get("state")
     if not isinstance(state, str) or not state.strip():
         raise _Rejected("no start page: the config needs the start page's accessibility tree in 'state'")
@@ -99,6 +158,8 @@ def _jobs_of(config: Any, options: SearchOptions) -> list[JobCreate]:
         intents = [(config["intent"], _task_id(config))]
     elif isinstance(config.get("intents"), list) and config["intents"]:
         ids = config.get("task_ids") or []
+        if not isinstance(ids, list):
+            raise _Rejected("'task_ids' must be a list (one id per intent)")
         intents = [
             (intent, str(ids[i]) if i < len(ids) else None) for i, intent in enumerate(config["intents"])
         ]
