@@ -25,6 +25,8 @@ from pydantic import BaseModel, ConfigDict, Field
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from common.llm.base import Constraint, LLMBackend, LLMError, LLMRequestError
+from common.schemas import Seed
+from services.http import BodySizeLimitMiddleware
 
 MAX_N = 64
 
@@ -43,7 +45,7 @@ class ChatCompletionRequest(BaseModel):
     temperature: float = Field(1.0, ge=0.0, le=2.0)
     max_tokens: int | None = Field(None, ge=1)
     max_completion_tokens: int | None = Field(None, ge=1)
-    seed: int | None = None
+    seed: Seed | None = None
     stop: str | list[str] | None = None
     structured_outputs: dict[str, Any] | None = None
     stream: bool = False
@@ -67,14 +69,51 @@ def invalid(message: str, param: str | None = None) -> OpenAIError:
     return OpenAIError(400, message, type_="invalid_request_error", param=param)
 
 
+class ErrorDetail(BaseModel):
+    message: str
+    type: str
+    param: str | None = None
+    code: str | None = None
+
+
+class ErrorResponse(BaseModel):
+    """OpenAI's error body, documented so clients and schema checks know every non-2xx answer."""
+
+    error: ErrorDetail
+
+
+def _documented(*statuses: int) -> dict[int | str, dict[str, Any]]:
+    reasons = {
+        400: "malformed or unsupported request (the message names the parameter)",
+        401: "invalid or missing API key",
+        404: "unknown model",
+        413: "request body too large",
+        503: "the model backend failed",
+    }
+    return {status: {"model": ErrorResponse, "description": reasons[status]} for status in statuses}
+
+
+class OpenAIBodyLimit(BodySizeLimitMiddleware):
+    """The services' body limit, answering in OpenAI's error body."""
+
+    def _too_large(self, size: str) -> JSONResponse:
+        message = f"request body of {size} bytes exceeds the limit of {self.max_bytes} bytes"
+        return OpenAIError(413, message, type_="invalid_request_error", code="request_too_large").response()
+
+
 def create_app(
     backend: LLMBackend,
     model_name: str | None = None,
     *,
     api_key: str | None = None,
     default_max_tokens: int = 512,
+    max_request_bytes: int = 4_000_000,
 ) -> FastAPI:
-    """The FastAPI app serving ``backend`` as ``model_name``; ``api_key`` set requires that bearer key."""
+    """The FastAPI app serving ``backend`` as ``model_name``; ``api_key`` set requires that bearer key.
+
+    A body over ``max_request_bytes`` is refused before it is read into memory, as the model
+    services do.
+    """
     served = model_name or backend.model
     app = FastAPI(title="WebSynthesis local OpenAI-compatible server", version="1")
 
@@ -105,14 +144,18 @@ def create_app(
     async def healthz() -> dict[str, str]:
         return {"status": "ok", "backend": backend.name, "model": served}
 
-    @app.get("/v1/models", dependencies=[Depends(check_key)])
+    @app.get("/v1/models", dependencies=[Depends(check_key)], responses=_documented(401))
     async def models() -> dict[str, Any]:
         return {
             "object": "list",
             "data": [{"id": served, "object": "model", "created": 0, "owned_by": "websynth"}],
         }
 
-    @app.post("/v1/chat/completions", dependencies=[Depends(check_key)])
+    @app.post(
+        "/v1/chat/completions",
+        dependencies=[Depends(check_key)],
+        responses=_documented(400, 401, 404, 413, 503),
+    )
     async def chat_completions(body: ChatCompletionRequest) -> dict[str, Any]:
         if body.model != served:
             raise OpenAIError(
@@ -170,4 +213,5 @@ def create_app(
             },
         }
 
+    app.add_middleware(OpenAIBodyLimit, max_bytes=max_request_bytes)
     return app
