@@ -351,7 +351,8 @@ def test_two_branches_reaching_one_url_share_the_first_page(site):
     # the sales-menu branch imagined another page for this URL; the first page generated won
     assert product[0].observation == product[1].observation == site.pages["product"].observation
     assert progress.cache_hits == cache.hits == sum(r.cache_hits for r in reports) >= 1
-    assert progress.cache_misses == cache.misses == len(cache.store)
+    # the cache also holds the start page, stored before the first prediction (not counted)
+    assert progress.cache_misses == cache.misses - 1 == len(cache.store) - 1
 
 
 def test_without_a_cache_the_second_branch_keeps_its_own_page(site):

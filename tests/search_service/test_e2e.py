@@ -56,7 +56,7 @@ def test_rest_job_completes_with_tree_in_postgres_cache_hits_and_sft_export(make
         )
     assert progress["cache_hits"] + progress["cache_misses"] == wm_calls
     keys = list(redis.Redis.from_url(REDIS).scan_iter(match=f"{stack.settings.search.cache_namespace}:*"))
-    assert len(keys) == progress["cache_misses"]
+    assert len(keys) == progress["cache_misses"] + 1  # and the start page, stored before any prediction
 
     # Cost: every model call is accounted, and the totals add up.
     cost = done["cost"]

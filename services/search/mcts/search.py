@@ -256,6 +256,22 @@ async def _through_cache(
     return out
 
 
+async def _seed_with_start_page(cache: PageCache | None, root: Node) -> None:
+    """Put the real start page under its URL before any prediction can claim that URL.
+
+    The start page is the one state the search knows for certain; without it in the cache a
+    branch that comes back to the start URL (``go_back`` from depth 1, a home link) would get
+    what the world model imagines there. Not counted as a hit or a miss: those count the
+    predictions that went through the cache, and this is none.
+    """
+    if cache is None or not root.url:
+        return
+    try:
+        await cache.get_or_set(root.url, root.observation)
+    except Exception:  # a broken cache degrades to no cache
+        return
+
+
 async def _score(
     models: Models, objective: str, items: list[ScoreInput], usage: list[Usage]
 ) -> list[Score | Exception]:
@@ -325,6 +341,8 @@ async def expand(
         exp.usage = sum(usages, Usage())
         return exp
 
+    if node.parent_id is None:
+        await _seed_with_start_page(cache, node)
     preds = await _through_cache(cache, node, cands, await _predict(models, state, node, cands, usages), exp)
     items: list[ScoreInput] = []
     for j, (cand, pred) in enumerate(zip(cands, preds, strict=True)):
