@@ -38,7 +38,7 @@ def merge_tree(site, kept_page: str) -> Tree:
     tree.add_child(
         b.id,
         action="click [1330]",
-        reasoning="The REPORTS menu [1330] holds the bestseller report.",
+        reasoning="Not SALES [1310]: the REPORTS menu [1330] holds the bestseller report.",
         observation=site.pages["product_reports"].observation,
         value=0.95,
     )
@@ -52,7 +52,7 @@ def test_a_moved_action_is_re_pointed_at_the_same_element_of_the_kept_page(site)
     assert result.merged == {2: 1}
     moved = result.tree[3]
     assert moved.parent_id == 1 and moved.action == "click [2330]"
-    assert moved.reasoning == "The REPORTS menu [2330] holds the bestseller report."
+    assert moved.reasoning == "Not SALES [2310]: the REPORTS menu [2330] holds the bestseller report."
     assert tree[3].action == "click [1330]"  # the stored tree keeps what the search did
     [traj] = valuable_trajectories(result.tree, 0.7)
     last = traj.steps[-1]

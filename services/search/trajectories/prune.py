@@ -53,18 +53,13 @@ def _rank(node: Node) -> tuple[float, int, int]:
 Regrounding = dict[int, tuple[str, str]]  # child id -> (action, reasoning) on the kept page
 
 
+_ID_MENTION = re.compile(r"\[(\d+)\]")
+
+
 def reground(children: list[Node], old_page: str, new_page: str) -> Regrounding | None:
     """The moved children's actions and reasonings re-pointed from ``old_page``'s element ids to
     ``new_page``'s; None when a scored child acts on an element ``new_page`` does not show."""
-    targets: dict[int, Action] = {}
-    for child in children:
-        try:
-            action = parse_action(child.action or "")
-        except ActionParseError:
-            continue
-        if action.element_id is not None:
-            targets[child.id] = action
-    if not targets:
+    if old_page == new_page or not children:
         return {}
     old, new = parse_observation(old_page), parse_observation(new_page)
     on_old_page = {e.id for e in old.elements}
@@ -72,20 +67,27 @@ def reground(children: list[Node], old_page: str, new_page: str) -> Regrounding 
     mapping = {
         a.id: b.id for a, b in (*diff.unchanged, *diff.changed) if (a.role, a.name) == (b.role, b.name)
     }
+
+    def mention(m: re.Match[str]) -> str:
+        return f"[{mapping.get(m.group(1), m.group(1))}]"
+
     out: Regrounding = {}
     for child in children:
-        action = targets.get(child.id)
-        if action is None or action.element_id not in on_old_page:
-            continue  # no element, or one its own page lacked: nothing to carry over
-        new_id = mapping.get(action.element_id)
-        if new_id is None:
-            if child.failed:
-                continue
-            return None
-        if new_id != action.element_id:
-            moved = dataclasses.replace(action, element_id=new_id)
-            reasoning = re.sub(rf"\[{re.escape(action.element_id)}\]", f"[{new_id}]", child.reasoning)
-            out[child.id] = (str(moved), reasoning)
+        action_text = child.action or ""
+        try:
+            action: Action | None = parse_action(action_text)
+        except ActionParseError:
+            action = None
+        if action is not None and action.element_id in on_old_page:
+            new_id = mapping.get(action.element_id)
+            if new_id is None:
+                if child.failed:
+                    continue
+                return None
+            action_text = str(dataclasses.replace(action, element_id=new_id))
+        reasoning = _ID_MENTION.sub(mention, child.reasoning)
+        if (action_text, reasoning) != (child.action or "", child.reasoning):
+            out[child.id] = (action_text, reasoning)
     return out
 
 
