@@ -85,3 +85,13 @@ def test_a_repeated_action_merged_into_its_parent_is_re_pointed_too(site):
     result = asyncio.run(prune(tree))
     assert result.merged == {repeat.id: p.id}
     assert result.tree[3].parent_id == p.id and result.tree[3].action == "click [1330]"
+
+
+def test_the_same_id_naming_another_element_on_the_next_page_is_no_repeat():
+    home = "Tab 0 (current): Home\n\n[1] RootWebArea 'Home'\n\t[12] link 'SALES'"
+    sales = "Tab 0 (current): Sales\n\n[1] RootWebArea 'Sales'\n\t[12] button 'Delete all orders'"
+    tree = Tree.new(OBJECTIVE, home, "http://x/")
+    p = tree.add_child(0, action="click [12]", observation=sales, url="http://x/sales", value=0.5)
+    tree.add_child(p.id, action="click [12]", observation=home, url="http://x/deleted", value=0.1)
+    result = asyncio.run(prune(tree))
+    assert result.merged == {} and result.tree[2].parent_id == p.id

@@ -53,6 +53,18 @@ def _rank(node: Node) -> tuple[float, int, int]:
 Regrounding = dict[int, tuple[str, str]]  # child id -> (action, reasoning) on the kept page
 
 
+def element_of(action: str | None, page: str) -> tuple[str, str] | None:
+    """(role, name) of the element ``action`` names on ``page``; None when it names none there."""
+    try:
+        element_id = parse_action(action or "").element_id
+    except ActionParseError:
+        return None
+    if element_id is None:
+        return None
+    found = next((e for e in parse_observation(page).elements if e.id == element_id), None)
+    return None if found is None else (found.role, found.name)
+
+
 _ID_MENTION = re.compile(r"\[(\d+)\]")
 
 
@@ -124,13 +136,25 @@ class _Pruner:
             n.depth += delta
             stack.extend(self.tree[c] for c in n.children)
 
+    def _same_element(self, node: Node, child: Node) -> bool:
+        """Whether ``child``'s action names the element ``node``'s did (ids are per page: ``[12]``
+        on ``node``'s page may be another element than ``[12]`` on the page before it)."""
+        before = self.tree[node.parent_id].observation  # type: ignore[index]
+        first, second = element_of(node.action, before), element_of(child.action, node.observation)
+        return first is None or second is None or first == second
+
     async def _repeats_parent(self, node: Node) -> bool:
         """Merge children that repeat ``node``'s own action into it; True when something moved."""
         if node.action is None:
             return False
         for cid in list(node.children):
             child = self.tree[cid]
-            if not child.failed and child.action and await self.comparer.redundant(_view(node), _view(child)):
+            if (
+                not child.failed
+                and child.action
+                and self._same_element(node, child)
+                and await self.comparer.redundant(_view(node), _view(child))
+            ):
                 regrounding = self._regrounding(node, child)
                 if regrounding is not None:
                     self._adopt(node, child, regrounding)
