@@ -249,6 +249,13 @@ def describe_validation(exc: RequestValidationError) -> str:
     return "; ".join(problems) or "invalid request"
 
 
+def unreadable(cause: BaseException) -> str:
+    """Why a body that ``json.loads`` raised on (other than a syntax error) could not be read."""
+    if isinstance(cause, RecursionError):
+        return "nested too deeply"
+    return str(cause) or type(cause).__name__
+
+
 def install_error_handlers(app: FastAPI, metrics: ServiceMetrics) -> None:
     """Map every failure to an ``ErrorBody`` answer with the right status."""
 
@@ -264,6 +271,11 @@ def install_error_handlers(app: FastAPI, metrics: ServiceMetrics) -> None:
 
     @app.exception_handler(StarletteHTTPException)
     async def on_http(_: Request, exc: StarletteHTTPException) -> JSONResponse:
+        if exc.status_code == 400 and exc.__cause__ is not None:
+            # FastAPI's "error parsing the body": JSON Python cannot read (nesting past the
+            # recursion limit, an integer of thousands of digits). Invalid JSON like any other.
+            metrics.error("validation")
+            return error_response(422, f"body is not valid JSON ({unreadable(exc.__cause__)})", "validation")
         return error_response(exc.status_code, str(exc.detail), "http", exc.headers)
 
     @app.exception_handler(RoleInputError)

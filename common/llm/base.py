@@ -115,6 +115,12 @@ def check_request(messages: list[Message], n: int, temperature: float, max_token
             raise LLMRequestError(
                 f"message {i} has role {message.get('role')!r}; use system, user or assistant"
             )
+        try:
+            message["content"].encode("utf-8")
+        except UnicodeEncodeError as exc:  # JSON lets "\ud800" through; tokenizers refuse it
+            raise LLMRequestError(
+                f"message {i} is not valid Unicode text: a lone surrogate at character {exc.start}"
+            ) from exc
     if n < 1:
         raise LLMRequestError(f"n must be at least 1, got {n}")
     if temperature < 0:
