@@ -23,12 +23,16 @@ def serve_search(
     """Start the search REST API (jobs, trees, trajectories, SFT export; docs at /docs)."""
     import uvicorn
 
+    from cli.serve import ensure_port_free
+
     settings = Settings()
+    host, port = host or settings.search.host, port if port is not None else settings.search.port
+    ensure_port_free("search API", host, port, "WEBSYNTH_SEARCH__PORT")
     uvicorn.run(
         "services.search.api:app_from_env",
         factory=True,
-        host=host or settings.search.host,
-        port=port if port is not None else settings.search.port,
+        host=host,
+        port=port,
         workers=workers,
         log_level=settings.log_level.lower(),
     )
