@@ -97,3 +97,21 @@ def test_a_derived_in_place_url_counts_as_the_same_page():
 def test_without_urls_the_action_kind_decides():
     tree, ids = tree_with_siblings("", "", "")
     assert rollback_sources(tree) == {ids["away"]}
+
+
+def test_a_sibling_that_reached_the_state_of_c_gives_no_rollback_beside_c():
+    tree, ids = tree_with_siblings(
+        "http://shop.test/", "http://shop.test/search?q=kettle", "http://shop.test/"
+    )
+    goal = tree[ids["goal"]]
+    # another link to the same product: the same URL (its query order aside), scored low
+    twin = tree.add_child(
+        ids["p"],
+        action="type [3] [blue kettle] [1]",
+        observation=goal.observation,
+        url=goal.url + "?",
+        reward_value=0.0,
+        value=0.0,
+    )
+    sources = rollback_sources(tree)
+    assert twin.id not in sources and ids["away"] in sources

@@ -19,7 +19,9 @@ A rollback also needs ``go_back`` at S to land on P, as WebArena's ``go_back`` (
 history back) would: S must be a navigation from P. A scroll, hover, text typed without Enter, a
 menu opened or a tab switched in place (S keeps P's URL, see the URL cache decision), a
 ``go_back`` of its own or a tab action adds no history entry for P, so going back from there
-leaves P's site altogether; such a sample would teach the policy that go_back undoes it.
+leaves P's site altogether; such a sample would teach the policy that go_back undoes it. Nor
+does a sibling that reached C's own state (the same URL, or the same page: two links to one
+product) give a rollback beside C: there was nothing wrong to go back from.
 """
 
 from __future__ import annotations
@@ -179,6 +181,19 @@ def go_back_returns(parent: Node, node: Node) -> bool:
         return parent.url != node.url
 
 
+def same_state(a: Node, b: Node) -> bool:
+    """Whether two siblings reached one state (one URL, or the very same page): going back from
+    one of them to take the other teaches nothing but a detour."""
+    if a.observation == b.observation:
+        return True
+    if not (a.url and b.url):
+        return False
+    try:
+        return normalise_url(a.url) == normalise_url(b.url)
+    except ValueError:
+        return a.url == b.url
+
+
 def reflection_request(tree: Tree, failed: Node, config: ExtractionConfig) -> ReflectionRequest:
     parent = tree[failed.parent_id]  # type: ignore[index]
     return ReflectionRequest(
@@ -205,7 +220,7 @@ def rollback_pairs(tree: Tree, valuable: list[Trajectory], config: ExtractionCon
             for sibling in tree.children(parent):
                 if sibling.id == correct or sibling.id in on_paths or not is_failed(sibling, config):
                     continue
-                if not go_back_returns(tree[parent], sibling):
+                if not go_back_returns(tree[parent], sibling) or same_state(sibling, tree[correct]):
                     continue
                 if (sibling.id, correct) not in seen:
                     seen.add((sibling.id, correct))
