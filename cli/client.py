@@ -96,7 +96,10 @@ class SearchApi:
                 "or set WEBSYNTH_SEARCH__AUTH_TOKEN to the API's token"
             )
         if status == 404:
-            raise CliError(f"{what}: {detail}")
+            hint = ""
+            if str(detail).startswith("no job with id"):  # e.g. the 8-character id of a progress bar
+                hint = " (give the whole id that `websynth submit` printed)"
+            raise CliError(f"{what}: {detail}{hint}")
         raise CliError(f"{what}: the search API answered {status}: {detail}")
 
     def request(self, method: str, path: str, what: str, **kwargs: Any) -> httpx.Response:
@@ -473,7 +476,9 @@ def export(
     job_id: str | None = typer.Argument(None, help="one job's samples (default: every job's)"),
     output: Path = typer.Option(..., "--output", "-o", help="the JSONL file to write"),
     kind: str | None = typer.Option(None, help="valuable or rollback (default: both)"),
-    min_value: float | None = typer.Option(None, help="only trajectories at least this valuable"),
+    min_value: float | None = typer.Option(
+        None, min=0.0, max=1.0, help="only trajectories at least this valuable (values are in [0, 1])"
+    ),
     api_url: str | None = ApiOption,
     token: str | None = TokenOption,
 ) -> None:
@@ -502,7 +507,9 @@ def export(
         partial.unlink(missing_ok=True)
     out.print(f"wrote {count} SFT samples to {output}", highlight=False)
     if count == 0:
-        err.print("[yellow]warning:[/] no samples: the jobs have no trajectories (yet)")
+        filters = " ".join(f"--{k.replace('_', '-')} {v}" for k, v in params.items())
+        reason = f"no trajectory passes {filters}" if filters else "the jobs have no trajectories (yet)"
+        err.print(f"[yellow]warning:[/] no samples: {reason}", highlight=False)
 
 
 def register(app: typer.Typer, *_: typer.Typer) -> None:
