@@ -27,7 +27,7 @@ from common.schemas import (
     WorldModelRequest,
     WorldModelResponse,
 )
-from services._client import BatchItemError, ModelOutputError
+from services._client import BatchItemError, ModelOutputError, UnauthorizedError
 from services.roles import RoleError, RoleInputError
 from services.search.mcts import Models, NodeState, Prediction, Proposal, Score, ScoreInput
 from services.search.store import CallRecord
@@ -56,6 +56,8 @@ class CallLog:
     def __init__(self) -> None:
         self._records: list[CallRecord] = []
         self.wait_s = 0.0  # wall time inside model calls since the log was made (never drained)
+        # the first call a service refused for its token: a setting to fix, so the runner fails the job
+        self.refused: tuple[str, UnauthorizedError] | None = None
 
     def ok(self, role: str, usage: Usage, latency_s: float) -> None:
         self._records.append(
@@ -67,6 +69,8 @@ class CallLog:
         message = f"{type(exc).__name__}: {exc}"[:2000]
         tokens = (usage.prompt_tokens, usage.completion_tokens)
         self._records.append(CallRecord(role, outcome_of(exc), *tokens, latency_s, message))
+        if isinstance(exc, UnauthorizedError) and self.refused is None:
+            self.refused = (role, exc)
 
     def drain(self) -> list[CallRecord]:
         records, self._records = self._records, []

@@ -129,7 +129,7 @@ async def run_job(job_id: str, env: RunnerEnvironment, *, worker_id: str = "loca
         tree = env.store.load_tree(job_id, claim.objective)
         config = mcts_config(env.settings, claim.settings)
         async with env.open_kit(claim, calls) as kit:
-            stop = await _search(env.store, claim, tree, config, kit, calls, result)
+            stop = await _search(env.store, claim, tree, config, kit, calls, result, env.settings)
             trajectories = None
             if stop != StopReason.CANCELLED and env.extract is not None:
                 started = time.perf_counter()
@@ -167,6 +167,7 @@ async def _search(
     kit: JobKit,
     calls: CallLog,
     result: RunResult,
+    settings: Settings,
 ) -> StopReason:
     """The loop: one committed iteration at a time until the first stop reason."""
     progress = _progress(claim, tree)
@@ -182,6 +183,8 @@ async def _search(
             if stop is not None:
                 return stop
             report = await run_iteration(tree, config, kit.models, kit.cache, progress.iterations)
+            if (refused := refused_token(calls, settings)) is not None:
+                raise refused
             if report.selected is None:
                 return report.stop or StopReason.EXHAUSTED
             record(progress, report, tree)
@@ -231,6 +234,23 @@ SERVE_COMMANDS = {"policy": "policy", "world_model": "world-model", "reward": "r
 
 class ModelServiceDown(RuntimeError):
     """A model service that does not answer its health check when a job starts."""
+
+
+class ModelServiceRefused(RuntimeError):
+    """A model service that refused the worker's bearer token: every further call would be refused too."""
+
+
+def refused_token(calls: CallLog, settings: Settings) -> ModelServiceRefused | None:
+    """The error that fails the job when a call of this iteration was refused for its token."""
+    if calls.refused is None:
+        return None
+    role, exc = calls.refused
+    section = "reward" if role == "reflection" else role  # the reward service writes reflections
+    url = getattr(settings, section).client_url()
+    return ModelServiceRefused(
+        f"the {section.replace('_', ' ')} service at {url} refused the token ({exc.detail}): "
+        f"set WEBSYNTH_{section.upper()}__AUTH_TOKEN on the worker to that service's token"
+    )
 
 
 async def require_services(clients: dict[str, Any], settings: Settings) -> None:
