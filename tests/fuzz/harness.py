@@ -25,7 +25,7 @@ from schemathesis.specs.openapi.checks import (
     status_code_conformance,
 )
 
-from tests.fuzz.strategies import realistic
+from tests.fuzz.strategies import edgy_params, realistic
 
 CHECKS = [
     not_a_server_error,
@@ -46,12 +46,14 @@ def load_schema(
     """The app's OpenAPI schema, generating both valid and invalid requests.
 
     Bodies are sometimes made realistic (``strategies.realistic``) so they get past the page
-    check; ``path_values`` (e.g. the ids of jobs that exist) sometimes replace path parameters so
-    the routes of one job are reached past their 404.
+    check, and query values swapped for edge cases (``strategies.edgy``); ``path_values`` (e.g.
+    the ids of jobs that exist) sometimes replace path parameters so the routes of one job are
+    reached past their 404.
     """
     schema = schemathesis.openapi.from_asgi("/openapi.json", app)
     schema.config.generation.update(modes=[GenerationMode.POSITIVE, GenerationMode.NEGATIVE])
     schema.hook("flatmap_body")(lambda _context, body: realistic(body, model))
+    schema.hook("flatmap_query")(lambda _context, query: edgy_params(query))
     if path_values is not None:
 
         def known_ids(_context: Any, params: dict[str, Any]) -> st.SearchStrategy[dict[str, Any]]:

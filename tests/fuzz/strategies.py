@@ -22,6 +22,26 @@ _PIECES = [*"ab '\"\\[]`\t\n:/#?=&.", "\x00", "é", "\U0001f600", "[END]", "```"
 awkward_text = st.lists(st.sampled_from(_PIECES), max_size=12).map("".join)
 
 
+# Integers at the edges of the 32- and 64-bit ranges databases and backends store seeds and offsets in.
+BOUNDARY_INTS = (2**31 - 1, 2**31, 2**63 - 1, 2**63, 2**64, -(2**63) - 1, -1, 0)
+
+
+def edgy(value: Any) -> st.SearchStrategy[Any]:
+    """``value``, or a value of its type at an edge: awkward text, an integer past 64 bits."""
+    if isinstance(value, str):
+        return st.just(value) | awkward_text
+    if isinstance(value, int) and not isinstance(value, bool):
+        return st.just(value) | st.sampled_from(BOUNDARY_INTS)
+    return st.just(value)
+
+
+def edgy_params(params: dict[str, Any] | None) -> st.SearchStrategy[Any]:
+    """Query or path parameters with some values swapped for ``edgy`` ones."""
+    if not params:
+        return st.just(params)
+    return st.fixed_dictionaries({key: edgy(value) for key, value in params.items()})
+
+
 @st.composite
 def pages(draw: st.DrawFn) -> tuple[str, list[int]]:
     """A WebArena page (optional tab header, indented element lines, stray lines) and its ids."""
@@ -67,7 +87,7 @@ def _step(draw: st.DrawFn, step: Any) -> Any:
 
 @st.composite
 def _realistic(draw: st.DrawFn, body: dict[str, Any]) -> dict[str, Any]:
-    out = dict(body)
+    out = {key: draw(edgy(value)) for key, value in body.items()}
     page, ids = draw(pages())
     for key in PAGE_KEYS & out.keys():
         if isinstance(out[key], str):
