@@ -10,6 +10,7 @@ import json
 from collections.abc import Callable, Iterator
 from typing import Any
 
+from kombu.utils.url import maybe_sanitize_url
 from sqlalchemy import case, func, select
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -143,9 +144,12 @@ class JobService:
                 # The broker is gone: this job and every one not yet sent are failed, not left queued.
                 unsent = [r.id for r in rows[i:]]
                 self._fail_unqueued(unsent, exc)
+                broker = maybe_sanitize_url(self.settings.broker_url)
                 raise QueueUnavailable(
                     f"{len(unsent)} of {len(rows)} jobs are stored but could not be queued "
-                    f"(marked failed, first {unsent[0]}): {exc}"
+                    f"(marked failed, first {unsent[0]}): the broker at {broker} did not take them ({exc}). "
+                    "Check that RabbitMQ runs there (the search API's WEBSYNTH_BROKER_URL), "
+                    "then submit again"
                 ) from exc
         return [_summary(row) for row in rows]
 
