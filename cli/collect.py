@@ -143,7 +143,9 @@ def collect_command(
             run_id, stats = collect(env, store, config, on_step=on_step)
         except PlaywrightError as exc:  # the run is recorded as failed, with this message
             progress.stop()
-            console.print(f"[red]error:[/red] collection failed: {str(exc).strip().splitlines()[0]}")
+            reason = str(exc).strip().splitlines()[0]
+            hint = " (is the site up, and reachable from this machine?)" if "net::ERR_" in reason else ""
+            console.print(f"[red]error:[/red] collection failed: {reason}{hint}")
             raise typer.Exit(1) from None
         progress.stop()
         console.print(
