@@ -312,6 +312,16 @@ def best_trajectory(api: SearchApi, job_id: str) -> tuple[str, list[str], float 
     )
 
 
+def stuck_reason(tree: dict[str, Any]) -> str | None:
+    """Why the root was not expanded (a policy that failed, or every child failed), if it was not.
+
+    A job whose models are misconfigured still ends "succeeded" with an exhausted one-node tree;
+    the reason is in the root, so ``show`` prints it instead of leaving the user to guess.
+    """
+    root = next((n for n in tree.get("nodes", []) if n.get("parent_id") is None), None)
+    return root.get("unexpandable_reason") if root else None
+
+
 def print_actions(title: str, actions: list[str], value: float | None) -> None:
     suffix = f" (value {value:.2f})" if value is not None else ""
     out.print(f"[bold]{title}[/]{suffix}:", highlight=False)
@@ -455,7 +465,10 @@ def show(
                 f"{c['latency_s']:.2f}",
             )
         out.print(table)
-        print_actions(*best_trajectory(api, job_id))
+        title, actions, value = best_trajectory(api, job_id)
+        print_actions(title, actions, value)
+        if not actions and (why := stuck_reason(api.json("GET", f"/v1/jobs/{job_id}/tree", f"job {job_id}"))):
+            out.print(f"  why: {why}", highlight=False, markup=False)
 
 
 def cancel(
