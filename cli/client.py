@@ -266,6 +266,8 @@ def _report_finished(jobs: list[dict[str, Any]]) -> None:
             line += f" ({job['stop_reason']})"
         if job.get("error"):
             line += f": {job['error']}"
+        elif job["status"] == "succeeded" and job["nodes"] <= 1:
+            line += " but the search did not get past the start page; `websynth show JOB` says why"
         (err if job["status"] == "failed" else out).print(line, highlight=False)
     if any(j["status"] == "failed" for j in jobs):
         raise CliError("a job failed; `websynth show JOB` has its details")

@@ -10,7 +10,9 @@ from __future__ import annotations
 import asyncio
 from pathlib import Path
 
-from cli.client import stuck_reason
+import pytest
+
+from cli.client import _report_finished, stuck_reason
 from common.cache import MemoryPageCache
 from common.db import make_engine, session_factory
 from common.db.migrate import upgrade
@@ -63,3 +65,13 @@ def test_a_tree_whose_root_was_expanded_has_no_stuck_reason() -> None:
     ]
     assert stuck_reason({"nodes": nodes}) is None
     assert stuck_reason({"nodes": []}) is None
+
+
+def test_follow_flags_a_success_that_never_left_the_start_page(capsys: pytest.CaptureFixture[str]) -> None:
+    stuck = {"id": "a" * 36, "status": "succeeded", "stop_reason": "exhausted", "error": None, "nodes": 1}
+    fine = {"id": "b" * 36, "status": "succeeded", "stop_reason": "iterations", "error": None, "nodes": 40}
+    _report_finished([stuck, fine])
+    lines = " ".join(capsys.readouterr().out.split())
+    assert f"job {'a' * 36}: succeeded (exhausted) but the search did not get past the start page" in lines
+    assert "`websynth show JOB` says why" in lines
+    assert lines.endswith(f"job {'b' * 36}: succeeded (iterations)")  # nothing added to a real search
