@@ -63,10 +63,15 @@ def _serve(command: str, host: str | None, port: int | None) -> None:
     try:
         app = importlib.import_module(module).create_app_from_settings(section)
     except LLMError as exc:
-        typer.echo(
-            f"cannot start the {command} service: {exc} (settings: WEBSYNTH_{section_name.upper()}__LLM__*)",
-            err=True,
-        )
+        prefix = f"WEBSYNTH_{section_name.upper()}__LLM__"
+        message = f"cannot start the {command} service: {exc} (settings: {prefix}*)"
+        if section.llm.backend == "scripted" and not section.llm.script:  # the defaults: no model chosen
+            message += (
+                f". No model is configured: set {prefix}BACKEND (openai, transformers, vllm) and its model, "
+                "or answer from the example site's scripts with "
+                f"{prefix}SCRIPT=example_site.scripted:{section_name}"
+            )
+        typer.echo(message, err=True)
         raise typer.Exit(2) from exc
     uvicorn.run(app, host=host, port=port, log_level=settings.log_level.lower())
 

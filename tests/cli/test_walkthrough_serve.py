@@ -62,3 +62,19 @@ def test_serve_openai_with_a_missing_checkpoint_is_one_line(tmp_path: Path) -> N
     assert "cannot start the OpenAI-compatible server: transformers backend:" in text
     assert f"model_path {missing} is not a directory" in text
     assert "Traceback" not in text
+
+
+def test_a_role_service_with_no_model_configured_says_how_to_choose_one(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    monkeypatch.chdir(tmp_path)  # no .env file
+    for name in ("BACKEND", "SCRIPT"):
+        monkeypatch.delenv(f"WEBSYNTH_WORLD_MODEL__LLM__{name}", raising=False)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    code, text, exc = _run("serve", "world-model", "--port", str(port))
+    assert code == 2 and isinstance(exc, SystemExit)
+    assert "cannot start the world-model service: the scripted backend needs settings.script" in text
+    assert "No model is configured: set WEBSYNTH_WORLD_MODEL__LLM__BACKEND" in text
+    assert "WEBSYNTH_WORLD_MODEL__LLM__SCRIPT=example_site.scripted:world_model" in text
