@@ -136,6 +136,11 @@ class OpenAIBackend:
                     except ValueError as exc:
                         raise LLMError(f"POST {url}: response is not JSON: {response.text[:200]!r}") from exc
                 message = _error_message(response)
+                if response.status_code in (401, 403):  # the key is wrong, not the request: a setting to fix
+                    raise LLMError(
+                        f"POST {url} was refused with HTTP {response.status_code}: {message} "
+                        "(set this role's LLM__API_KEY to the server's key)"
+                    )
                 if not _retryable(response.status_code):
                     raise LLMRequestError(
                         f"POST {url} was refused with HTTP {response.status_code}: {message}"
