@@ -146,17 +146,24 @@ async def run_job(job_id: str, env: RunnerEnvironment, *, worker_id: str = "loca
     except LeaseLost as exc:
         log.warning("%s; this delivery stops without writing", exc)
         result.status = "lease_lost"
+    except (ModelServiceDown, ModelServiceRefused) as exc:  # a setting to fix: the message says which
+        log.error("job %s failed: %s", job_id, exc)
+        _record_failure(env, job_id, claim.lease, str(exc), result)
     except Exception as exc:
         log.exception("job %s failed", job_id)
         error = "".join(traceback.format_exception_only(exc)).strip()
-        try:
-            env.store.fail(job_id, claim.lease, error)
-        except LeaseLost:
-            result.status = "lease_lost"
-        else:
-            result.status = JobStatus.FAILED.value
-        result.notes.append(error)
+        _record_failure(env, job_id, claim.lease, error, result)
     return result
+
+
+def _record_failure(env: RunnerEnvironment, job_id: str, lease: int, error: str, result: RunResult) -> None:
+    try:
+        env.store.fail(job_id, lease, error)
+    except LeaseLost:
+        result.status = "lease_lost"
+    else:
+        result.status = JobStatus.FAILED.value
+    result.notes.append(error)
 
 
 async def _search(

@@ -63,6 +63,6 @@ def test_job_with_world_model_down_fails_naming_it_and_its_command(tmp_path: Pat
     detail = service.get(job.id)
     assert (result.status, detail.status) == ("failed", "failed")
     assert detail.progress.iterations == 0 and detail.progress.nodes == 1
-    assert f"the world model service at {down} does not answer" in detail.error
+    assert detail.error.startswith(f"the world model service at {down} does not answer")
     assert "`websynth serve world-model`" in detail.error and "WEBSYNTH_WORLD_MODEL__URL" in detail.error
     assert "policy service" not in detail.error and "reward service" not in detail.error

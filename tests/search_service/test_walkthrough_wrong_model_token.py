@@ -47,5 +47,5 @@ def test_a_refused_model_token_fails_the_job_naming_the_setting(
     detail = service.get(job.id)
     assert (result.status, detail.status) == ("failed", "failed"), detail.error
     name = role.replace("_", " ")
-    assert f"the {name} service at {urls[role]} refused the token" in detail.error
+    assert detail.error.startswith(f"the {name} service at {urls[role]} refused the token")
     assert f"WEBSYNTH_{setting}__AUTH_TOKEN" in detail.error
