@@ -78,6 +78,7 @@ class SearchSettings(BaseModel):
     host: str = "127.0.0.1"
     port: int = 8100
     auth_token: str | None = None
+    max_request_bytes: int = 64 * 1024 * 1024  # a whole WebArena config file with its start pages
     exploration: float = 1.0  # epsilon in UCB
     iterations: int = 30
     max_depth: int = 8

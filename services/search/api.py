@@ -44,7 +44,6 @@ from services.search.schemas import (
 )
 from services.search.worker import enqueue_job, make_celery
 
-MAX_BODY_BYTES = 64 * 1024 * 1024  # a whole WebArena config file with its start pages
 JSONL = "application/jsonl"
 ERRORS = {
     code: {"model": ErrorBody, "description": text_}
@@ -243,7 +242,7 @@ def create_app(settings: Settings | None = None, service: JobService | None = No
         lines = service.export_lines(kind=kind, status=status, task_id=task_id, min_value=min_value)
         return StreamingResponse(lines, media_type=JSONL)
 
-    app.add_middleware(BodySizeLimitMiddleware, max_bytes=MAX_BODY_BYTES)
+    app.add_middleware(BodySizeLimitMiddleware, max_bytes=settings.search.max_request_bytes)
     app.add_middleware(
         MetricsMiddleware, metrics=metrics, paths=lambda: {getattr(r, "path", "") for r in app.router.routes}
     )

@@ -186,3 +186,16 @@ def test_unreachable_broker_is_a_503_and_the_stored_job_is_failed_not_lost(pg_ur
         assert "1 of 1 jobs are stored but could not be queued" in answer.json()["detail"]
         jobs = client.get("/v1/jobs", params={"status": "failed"}).json()["items"]
     assert len(jobs) == 1 and jobs[0]["error"].startswith("could not be queued")
+
+
+def test_the_body_limit_is_the_search_setting(pg_url: str, queue: str, site: Site) -> None:
+    settings = Settings(database_url=pg_url, broker_url=BROKER)
+    settings.search.queue, settings.search.auth_token = queue, TOKEN
+    settings.search.max_request_bytes = 2_000
+    body = job_body(site)
+    assert len(json.dumps(body)) > 2_000  # a real start page is larger than this limit
+    with TestClient(create_app(settings), headers={"Authorization": f"Bearer {TOKEN}"}) as small:
+        refused = small.post("/v1/jobs", json=body)
+        assert refused.status_code == 413 and "2000 bytes" in refused.json()["detail"]
+        assert small.get("/v1/jobs").json()["total"] == 0
+    assert queued_messages(queue) == 0
