@@ -304,7 +304,7 @@ def choose_best(
         return "best valuable trajectory", [s["action"] for s in best["steps"]], best["value"]
     path = best_path(nodes())
     value = path[-1]["value"] if len(path) > 1 else None
-    return "best line of the tree (no valuable trajectory)", [n["action"] for n in path[1:]], value
+    return "best line of the tree, no valuable trajectory", [n["action"] for n in path[1:]], value
 
 
 def best_trajectory(api: SearchApi, job_id: str) -> tuple[str, list[str], float | None]:
