@@ -95,6 +95,8 @@ class SearchSettings(BaseModel):
     visibility_timeout_s: int = 12 * 3600
     queue: str = "websynth.search"  # the Celery queue jobs are sent to and workers consume
     max_attempts: int = 5  # deliveries of one job before it is failed as a poison message
+    # how long a job waits at its start for a model service that does not answer (a restart)
+    service_wait_s: float = 300.0
 
 
 class Settings(BaseSettings):

@@ -260,13 +260,7 @@ def refused_token(calls: CallLog, settings: Settings) -> ModelServiceRefused | N
     )
 
 
-async def require_services(clients: dict[str, Any], settings: Settings) -> None:
-    """Fail the job at once, naming the service and how to start it, when a model service is down.
-
-    Without this, a job whose world model (say) is down still "succeeds": every child is recorded
-    as failed and the search stops with an exhausted tree and no trajectories, which reads as a
-    bad task rather than a missing service.
-    """
+async def _service_problems(clients: dict[str, Any], settings: Settings) -> list[str]:
     checks = await asyncio.gather(*(c.health() for c in clients.values()), return_exceptions=True)
     problems = []
     for role, outcome in zip(clients, checks, strict=True):
@@ -280,8 +274,28 @@ async def require_services(clients: dict[str, Any], settings: Settings) -> None:
             )
         elif isinstance(outcome, BaseException):
             raise outcome
-    if problems:
-        raise ModelServiceDown("; ".join(problems))
+    return problems
+
+
+async def require_services(clients: dict[str, Any], settings: Settings) -> None:
+    """Wait up to ``search.service_wait_s`` for the model services, then fail the job naming them.
+
+    Without this, a job whose world model (say) is down still "succeeds": every child is recorded
+    as failed and the search stops with an exhausted tree and no trajectories, which reads as a
+    bad task rather than a missing service. Failing at once is not right either on a cluster: a
+    vLLM restart would let the workers drain the whole queue into failed jobs. So a worker holds
+    its one job (prefetch 1: the rest stay queued) and re-checks with backoff until the services
+    answer or the wait is over.
+    """
+    deadline = time.monotonic() + settings.search.service_wait_s
+    delay = 1.0
+    while problems := await _service_problems(clients, settings):
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
+            raise ModelServiceDown("; ".join(problems))
+        log.warning("waiting up to %.0f s for model services: %s", remaining, "; ".join(problems))
+        await asyncio.sleep(min(delay, remaining))
+        delay = min(delay * 2, 30.0)
 
 
 async def world_model_identity(client: Any, settings: Settings) -> str:

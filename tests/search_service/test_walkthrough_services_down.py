@@ -1,4 +1,5 @@
-"""A job whose model service is down fails at once and says which service and how to start it.
+"""A job whose model service stays down fails, saying which service and how to start it; one that comes
+back within ``search.service_wait_s`` (a restart) is waited for.
 
 Found by following the README: with the world model not started, a job "succeeded" (stop:
 exhausted) with one node, every prediction a recorded failure and nothing in the error field.
@@ -8,6 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import socket
+import threading
 from collections.abc import AsyncIterator
 from contextlib import ExitStack, asynccontextmanager
 from pathlib import Path
@@ -16,11 +18,14 @@ from typing import Any
 from common.cache import MemoryPageCache
 from common.db import make_engine, session_factory
 from common.db.migrate import upgrade
+from common.llm.scripted import ScriptedBackend
 from common.settings import Settings
 from services.search.jobs import JobService
 from services.search.runner import http_environment, run_job
 from services.search.schemas import JobCreate
-from tests.search_service.harness import MODEL_TOKEN, model_services
+from services.world_model.app import create_app as world_model_app
+from services.world_model.role import WorldModel
+from tests.search_service.harness import MODEL_TOKEN, ServerThread, model_services
 from tests.search_service.scripted_site import OBJECTIVE, Script, Site
 
 
@@ -51,6 +56,7 @@ def test_job_with_world_model_down_fails_naming_it_and_its_command(tmp_path: Pat
             policy={"url": urls["policy"], "auth_token": MODEL_TOKEN},
             world_model={"url": down, "auth_token": MODEL_TOKEN},
             reward={"url": urls["reward"], "auth_token": MODEL_TOKEN},
+            search={"service_wait_s": 0},
         )
         env = http_environment(settings, sessions, open_cache=_memory_cache)
         service = JobService(sessions, settings, enqueue=lambda _job_id: None)
@@ -66,3 +72,41 @@ def test_job_with_world_model_down_fails_naming_it_and_its_command(tmp_path: Pat
     assert detail.error.startswith(f"the world model service at {down} does not answer")
     assert "`websynth serve world-model`" in detail.error and "WEBSYNTH_WORLD_MODEL__URL" in detail.error
     assert "policy service" not in detail.error and "reward service" not in detail.error
+
+
+def test_a_world_model_that_comes_back_during_the_wait_is_waited_for(tmp_path: Path, site: Site) -> None:
+    url = f"sqlite:///{tmp_path / 'jobs.db'}"
+    upgrade(url)
+    sessions = session_factory(make_engine(url))
+    with ExitStack() as stack:
+        urls = model_services(Script(site), stack)
+        base = Settings(_env_file=None)
+        world_settings = base.world_model.model_copy(update={"auth_token": MODEL_TOKEN})
+        world_settings.llm.max_tokens = 100_000
+        role = WorldModel(ScriptedBackend(Script(site).world_model), world_settings)
+        # bound but not listening: connections are refused until the "restart" finishes
+        late = ServerThread(world_model_app(role, world_settings))
+        stack.callback(late.stop)
+        timer = threading.Timer(4.0, late.start)  # past the client's own retries (~1.5 s)
+        timer.start()
+        stack.callback(timer.cancel)
+        settings = Settings(
+            _env_file=None,
+            database_url=url,
+            policy={"url": urls["policy"], "auth_token": MODEL_TOKEN},
+            world_model={"url": late.url, "auth_token": MODEL_TOKEN},
+            reward={"url": urls["reward"], "auth_token": MODEL_TOKEN},
+            search={"service_wait_s": 60},
+        )
+        env = http_environment(settings, sessions, open_cache=_memory_cache)
+        service = JobService(sessions, settings, enqueue=lambda _job_id: None)
+        request = JobCreate(
+            objective=OBJECTIVE, start_url=site.root_url, observation=site.root_page, iterations=3
+        )
+        job = service.submit(request)
+        result = asyncio.run(run_job(job.id, env))
+        assert late.server.started  # the job ran only once the world model answered
+
+    detail = service.get(job.id)
+    assert (result.status, detail.status) == ("succeeded", "succeeded")
+    assert detail.progress.iterations == 3 and detail.progress.nodes > 1
