@@ -97,6 +97,10 @@ class SearchSettings(BaseModel):
     max_attempts: int = 5  # deliveries of one job before it is failed as a poison message
     # how long a job waits at its start for a model service that does not answer (a restart)
     service_wait_s: float = 300.0
+    # an iteration whose model call found its service unavailable is rerun (after a backoff that
+    # doubles from outage_backoff_s, and the wait above) up to this many times, then kept as it is
+    outage_retries: int = 3
+    outage_backoff_s: float = 5.0
 
 
 class Settings(BaseSettings):

@@ -27,7 +27,7 @@ from common.schemas import (
     WorldModelRequest,
     WorldModelResponse,
 )
-from services._client import BatchItemError, ModelOutputError, UnauthorizedError
+from services._client import BatchItemError, ModelOutputError, ServiceUnavailableError, UnauthorizedError
 from services.roles import RoleError, RoleInputError
 from services.search.mcts import Models, NodeState, Prediction, Proposal, Score, ScoreInput
 from services.search.store import CallRecord
@@ -58,6 +58,9 @@ class CallLog:
         self.wait_s = 0.0  # wall time inside model calls since the log was made (never drained)
         # the first call a service refused for its token: a setting to fix, so the runner fails the job
         self.refused: tuple[str, UnauthorizedError] | None = None
+        # the first call since the last committed iteration that found its service unavailable
+        # (down, restarting, timing out): the runner reruns such an iteration after a wait
+        self.unavailable: tuple[str, ServiceUnavailableError] | None = None
 
     def ok(self, role: str, usage: Usage, latency_s: float) -> None:
         self._records.append(
@@ -71,6 +74,8 @@ class CallLog:
         self._records.append(CallRecord(role, outcome_of(exc), *tokens, latency_s, message))
         if isinstance(exc, UnauthorizedError) and self.refused is None:
             self.refused = (role, exc)
+        if isinstance(exc, ServiceUnavailableError) and self.unavailable is None:
+            self.unavailable = (role, exc)
 
     def drain(self) -> list[CallRecord]:
         records, self._records = self._records, []

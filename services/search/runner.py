@@ -61,6 +61,7 @@ class JobKit:
     models: Models
     cache: PageCache | None
     reflector: Reflector | None = None  # writes rollback reflections; None: valuable only
+    ready: Callable[[], Awaitable[None]] | None = None  # waits until the model services answer
 
 
 Extract = Callable[[Tree, ClaimedJob, JobKit, float], Awaitable[list[dict[str, Any]]]]
@@ -181,6 +182,7 @@ async def _search(
     started = time.perf_counter()
     wait_at_start = calls.wait_s
     cancel_requested = store.cancel_requested(claim.id)
+    reruns = 0  # of the current iteration, after a model service was unavailable
     try:
         while True:
             progress.elapsed_s = claim.search_time_s + (time.perf_counter() - started)
@@ -192,6 +194,26 @@ async def _search(
             report = await run_iteration(tree, config, kit.models, kit.cache, progress.iterations)
             if (refused := refused_token(calls, settings)) is not None:
                 raise refused
+            outage, calls.unavailable = calls.unavailable, None
+            if outage is not None and reruns < settings.search.outage_retries:
+                # A restarting service is not the model failing: forget this iteration (its calls
+                # stay logged), wait, and run it again with the same generator.
+                reruns += 1
+                log.warning(
+                    "job %s iteration %d: the %s service was unavailable (%s); rerun %d of %d",
+                    claim.id,
+                    report.iteration,
+                    outage[0],
+                    outage[1],
+                    reruns,
+                    settings.search.outage_retries,
+                )
+                tree.nodes = store.load_tree(claim.id, claim.objective).nodes
+                await asyncio.sleep(settings.search.outage_backoff_s * 2 ** (reruns - 1))
+                if kit.ready is not None:
+                    await kit.ready()
+                continue
+            reruns = 0
             if report.selected is None:
                 return report.stop or StopReason.EXHAUSTED
             record(progress, report, tree)
@@ -351,12 +373,14 @@ def http_environment(
         )
         reward = RewardClient(s.reward.client_url(), s.reward.auth_token, timeout=s.reward.llm.timeout_s)
         try:
-            await require_services({"policy": policy, "world_model": world, "reward": reward}, s)
+            clients = {"policy": policy, "world_model": world, "reward": reward}
+            await require_services(clients, s)
             async with open_cache(s, claim, await world_model_identity(world, s)) as cache:
                 yield JobKit(
                     models=http_models(policy, world, reward, calls),
                     cache=cache,
                     reflector=ServiceReflector(reward.reflect, calls),
+                    ready=lambda: require_services(clients, s),
                 )
         finally:
             for client in (policy, world, reward):
