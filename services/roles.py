@@ -10,10 +10,14 @@ from __future__ import annotations
 
 import hashlib
 from collections.abc import Callable
+from typing import TypeVar
 
-from common.llm import Generation
+from common.llm import Completion, Generation, LLMBackend, Message
 from common.observation import Observation, parse_observation
 from common.schemas import Usage
+from common.settings import ServiceSettings
+
+T = TypeVar("T")
 
 # Called once per parse failure with its kind ("malformed_action", "malformed_page", ...) so the
 # service can count them in /metrics without the role knowing about Prometheus.
@@ -71,3 +75,42 @@ def parse_page(text: str, what: str) -> Observation:
     if not page.elements:
         raise RoleInputError(f"{what} has no elements: expected WebArena accessibility-tree lines")
     return page
+
+
+async def generate_until_parsed(
+    backend: LLMBackend,
+    settings: ServiceSettings,
+    messages: list[Message],
+    seed: int | None,
+    parse: Callable[[Completion], T],
+    *,
+    malformed: str,
+    observer: ParseObserver,
+    failure: str,
+    stop: list[str] | None = None,
+) -> tuple[T, Usage]:
+    """One completion per attempt until ``parse`` accepts one, over ``settings.retries + 1`` attempts.
+
+    ``parse`` raises ``ValueError`` with the reason a reply is unusable; each such reply is counted
+    as ``malformed`` and the next attempt draws with a derived seed. When none parses, the
+    ``RoleError`` says ``failure`` and the last reason, carrying the tokens every attempt spent.
+    """
+    usage = Usage()
+    problem = ""
+    attempts = settings.retries + 1
+    for attempt in range(attempts):
+        generation = await backend.generate(
+            messages,
+            n=1,
+            temperature=settings.llm.temperature,
+            max_tokens=settings.llm.max_tokens,
+            seed=attempt_seed(seed, attempt),
+            stop=stop,
+        )
+        usage = usage + usage_of(generation)
+        try:
+            return parse(generation.completions[0]), usage
+        except ValueError as exc:
+            problem = str(exc)
+            observer(malformed)
+    raise RoleError(f"{failure} in {attempts} attempts; last: {problem}", usage)

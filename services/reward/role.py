@@ -9,9 +9,9 @@ from __future__ import annotations
 
 from common import prompts
 from common.llm import LLMBackend
-from common.schemas import ReflectionRequest, ReflectionResponse, RewardRequest, RewardResponse, Usage
+from common.schemas import ReflectionRequest, ReflectionResponse, RewardRequest, RewardResponse
 from common.settings import RewardSettings
-from services.roles import ParseObserver, RoleError, attempt_seed, ignore_parse_failure, parse_page, usage_of
+from services.roles import ParseObserver, RoleError, generate_until_parsed, ignore_parse_failure, parse_page
 
 __all__ = ["Reward", "RoleError", "value_of"]
 
@@ -29,43 +29,28 @@ class Reward:
         self.settings = settings
         self.observer = observer
 
-    async def _generate(
-        self, messages: list[dict[str, str]], seed: int | None, attempt: int
-    ) -> tuple[str, Usage]:
-        generation = await self.backend.generate(
-            messages,
-            n=1,
-            temperature=self.settings.llm.temperature,
-            max_tokens=self.settings.llm.max_tokens,
-            seed=attempt_seed(seed, attempt),
-        )
-        return generation.texts[0], usage_of(generation)
-
     async def score(self, req: RewardRequest) -> RewardResponse:
         parse_page(req.observation, "observation")
         messages = prompts.reward_messages(
             objective=req.objective, trajectory=req.trajectory, observation=req.observation, url=req.url
         )
-        usage = Usage()
-        problem = ""
-        attempts = self.settings.retries + 1
-        for attempt in range(attempts):
-            reply, used = await self._generate(messages, req.seed, attempt)
-            usage = usage + used
-            try:
-                score, reason = prompts.parse_reward(reply)
-            except ValueError as exc:
-                problem = str(exc)
-                self.observer("malformed_score")
-                continue
-            return RewardResponse(
-                score=score,
-                reason=reason,
-                value=value_of(score),
-                usage=usage,
-                prompt_version=prompts.REWARD.version,
-            )
-        raise RoleError(f"reward model gave no parsable score in {attempts} attempts; last: {problem}", usage)
+        (score, reason), usage = await generate_until_parsed(
+            self.backend,
+            self.settings,
+            messages,
+            req.seed,
+            lambda completion: prompts.parse_reward(completion.text),
+            malformed="malformed_score",
+            observer=self.observer,
+            failure="reward model gave no parsable score",
+        )
+        return RewardResponse(
+            score=score,
+            reason=reason,
+            value=value_of(score),
+            usage=usage,
+            prompt_version=prompts.REWARD.version,
+        )
 
     async def reflect(self, req: ReflectionRequest) -> ReflectionResponse:
         parse_page(req.parent_observation, "parent_observation")
@@ -80,21 +65,16 @@ class Reward:
             parent_url=req.parent_url,
             failed_url=req.failed_url,
         )
-        usage = Usage()
-        problem = ""
-        attempts = self.settings.retries + 1
-        for attempt in range(attempts):
-            reply, used = await self._generate(messages, req.seed, attempt)
-            usage = usage + used
-            try:
-                reflection = prompts.extract_reflection(reply)
-            except ValueError as exc:
-                problem = str(exc)
-                self.observer("malformed_reflection")
-                continue
-            return ReflectionResponse(
-                reflection=reflection, usage=usage, prompt_version=prompts.REFLECTION.version
-            )
-        raise RoleError(
-            f"reward model gave no usable reflection in {attempts} attempts; last: {problem}", usage
+        reflection, usage = await generate_until_parsed(
+            self.backend,
+            self.settings,
+            messages,
+            req.seed,
+            lambda completion: prompts.extract_reflection(completion.text),
+            malformed="malformed_reflection",
+            observer=self.observer,
+            failure="reward model gave no usable reflection",
+        )
+        return ReflectionResponse(
+            reflection=reflection, usage=usage, prompt_version=prompts.REFLECTION.version
         )

@@ -22,18 +22,17 @@ from urllib.parse import urldefrag
 
 from common import prompts
 from common.actions import Action, ActionParseError, ActionType, parse_action, validate
-from common.llm import LLMBackend
+from common.llm import Completion, LLMBackend
 from common.observation import parse_observation
-from common.schemas import Usage, WorldModelRequest, WorldModelResponse
+from common.schemas import WorldModelRequest, WorldModelResponse
 from common.settings import WorldModelSettings
 from services.roles import (
     ParseObserver,
     RoleError,
     RoleInputError,
-    attempt_seed,
+    generate_until_parsed,
     ignore_parse_failure,
     parse_page,
-    usage_of,
 )
 
 __all__ = ["RoleError", "WorldModel", "derived_url"]
@@ -73,46 +72,37 @@ class WorldModel:
         messages = prompts.world_model_messages(
             observation=req.observation, url=req.url, action=str(action), objective=req.objective
         )
-        usage = Usage()
-        problem = ""
-        attempts = self.settings.retries + 1
-        for attempt in range(attempts):
-            generation = await self.backend.generate(
-                messages,
-                n=1,
-                temperature=self.settings.llm.temperature,
-                max_tokens=self.settings.llm.max_tokens,
-                seed=attempt_seed(req.seed, attempt),
-                stop=[prompts.WORLD_MODEL_END],
-            )
-            usage = usage + usage_of(generation)
-            reply = generation.texts[0]
-            # a reply that ended by itself or on [END] is whole even if its fence was left open
-            finished = generation.completions[0].finish_reason == "stop"
-            predicted, problem = self._read_page(reply, finished)
-            if not problem:
-                url, source = self._next_url(req, action, reply)
-                return WorldModelResponse(
-                    observation=predicted,
-                    url=url,
-                    url_source=source,
-                    usage=usage,
-                    prompt_version=prompts.WORLD_MODEL.version,
-                )
-            self.observer("malformed_page")
-        raise RoleError(f"world model gave no usable page in {attempts} attempts; last: {problem}", usage)
+        (predicted, reply), usage = await generate_until_parsed(
+            self.backend,
+            self.settings,
+            messages,
+            req.seed,
+            self._read_page,
+            malformed="malformed_page",
+            observer=self.observer,
+            failure="world model gave no usable page",
+            stop=[prompts.WORLD_MODEL_END],
+        )
+        url, source = self._next_url(req, action, reply)
+        return WorldModelResponse(
+            observation=predicted,
+            url=url,
+            url_source=source,
+            usage=usage,
+            prompt_version=prompts.WORLD_MODEL.version,
+        )
 
     @staticmethod
-    def _read_page(reply: str, finished: bool) -> tuple[str, str]:
-        """``(page, "")`` when the reply holds a proper tree, else ``("", why not)``."""
-        try:
-            page = prompts.extract_predicted_page(reply, finished=finished)
-            tree = parse_observation(page)
-        except ValueError as exc:  # PageParseError or the tree parser's error, each with its reason
-            return "", str(exc)
-        if not tree.elements:
-            return "", "the predicted page has no elements"
-        return page, ""
+    def _read_page(completion: Completion) -> tuple[str, str]:
+        """``(page, reply)`` when the reply holds a proper tree; otherwise ``ValueError`` says why.
+
+        A reply that ended by itself or on [END] is whole even if its fence was left open.
+        """
+        finished = completion.finish_reason == "stop"
+        page = prompts.extract_predicted_page(completion.text, finished=finished)
+        if not parse_observation(page).elements:  # the parser's ValueError carries its own reason
+            raise ValueError("the predicted page has no elements")
+        return page, completion.text
 
     @staticmethod
     def _next_url(req: WorldModelRequest, action: Action, reply: str) -> tuple[str, str]:
