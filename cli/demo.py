@@ -21,8 +21,8 @@ import logging
 import socket
 import threading
 import time
-from collections.abc import AsyncIterator, Iterator
-from contextlib import ExitStack, asynccontextmanager, contextmanager
+from collections.abc import Iterator
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -32,7 +32,6 @@ import uvicorn
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from cli.client import EXIT_INPUT, CliError, choose_best, out, print_actions, user_errors
-from common.cache import MemoryPageCache
 from common.db import session_factory
 from common.db.migrate import upgrade
 from common.db.session import make_engine
@@ -48,10 +47,9 @@ from example_site import Site, load_site
 from services.policy.app import create_app_from_settings as policy_app
 from services.reward.app import create_app_from_settings as reward_app
 from services.search.jobs import JobService
-from services.search.mcts import PageCache
-from services.search.runner import RunnerEnvironment, http_environment, run_job
+from services.search.runner import RunnerEnvironment, http_environment, memory_page_cache, run_job
 from services.search.schemas import JobCreate
-from services.search.store import ClaimedJob, JobStore
+from services.search.store import JobStore
 from services.world_model.app import create_app_from_settings as world_model_app
 
 SCRIPTS = "example_site.scripted"
@@ -221,14 +219,6 @@ def start_services(stack: ExitStack, settings: Settings, ports: Ports) -> dict[s
         urls["reward"],
     )
     return urls
-
-
-@asynccontextmanager
-async def memory_page_cache(
-    settings: Settings, claim: ClaimedJob, world_model_id: str
-) -> AsyncIterator[PageCache]:
-    """The embedded default: the page cache in memory instead of Redis."""
-    yield MemoryPageCache(world_model_id=world_model_id, scope="job", job_id=claim.id)
 
 
 def demo_environment(settings: Settings, store: JobStore) -> RunnerEnvironment:

@@ -25,7 +25,7 @@ from redis.asyncio import Redis
 from sqlalchemy import Engine
 from sqlalchemy.orm import Session, sessionmaker
 
-from common.cache import RedisPageCache
+from common.cache import MemoryPageCache, RedisPageCache
 from common.db import JobStatus, make_engine, session_factory
 from common.settings import Settings
 from services._client import ServiceError
@@ -350,6 +350,14 @@ async def redis_page_cache(
         )
     finally:
         await redis.aclose()
+
+
+@asynccontextmanager
+async def memory_page_cache(
+    settings: Settings, claim: ClaimedJob, world_model_id: str
+) -> AsyncIterator[PageCache]:
+    """The embedded default: the page cache in this process's memory instead of Redis."""
+    yield MemoryPageCache(world_model_id=world_model_id, scope="job", job_id=claim.id)
 
 
 def http_environment(

@@ -4,14 +4,11 @@ dead end, so a restart of vLLM behind the policy does not close branches of the 
 from __future__ import annotations
 
 import asyncio
-from collections.abc import AsyncIterator
-from contextlib import ExitStack, asynccontextmanager
+from contextlib import ExitStack
 from pathlib import Path
-from typing import Any
 
 from starlette.types import ASGIApp, Receive, Scope, Send
 
-from common.cache import MemoryPageCache
 from common.db import make_engine, session_factory
 from common.db.migrate import upgrade
 from common.llm.scripted import ScriptedBackend
@@ -19,7 +16,7 @@ from common.settings import Settings
 from services.policy.app import create_app as policy_app
 from services.policy.role import Policy
 from services.search.jobs import JobService
-from services.search.runner import http_environment, run_job
+from services.search.runner import http_environment, memory_page_cache, run_job
 from services.search.schemas import JobCreate
 from tests.search_service.harness import MODEL_TOKEN, ServerThread, model_services
 from tests.search_service.scripted_site import OBJECTIVE, Script, Site
@@ -44,13 +41,6 @@ class FakeRestartingService:
                 await send({"type": "http.response.body", "body": body})
                 return
         await self.app(scope, receive, send)
-
-
-@asynccontextmanager
-async def _memory_cache(
-    _settings: Settings, claim: Any, world_model_id: str
-) -> AsyncIterator[MemoryPageCache]:
-    yield MemoryPageCache(world_model_id=world_model_id, scope="job", job_id=claim.id)
 
 
 def _run(tmp: Path, site: Site, down: range) -> tuple[dict, list[tuple], int]:
@@ -78,7 +68,7 @@ def _run(tmp: Path, site: Site, down: range) -> tuple[dict, list[tuple], int]:
                 objective=OBJECTIVE, start_url=site.root_url, observation=site.root_page, iterations=6, seed=4
             )
         )
-        asyncio.run(run_job(job.id, http_environment(settings, sessions, open_cache=_memory_cache)))
+        asyncio.run(run_job(job.id, http_environment(settings, sessions, open_cache=memory_page_cache)))
         nodes = [
             (n.id, n.parent_id, n.action, n.url, n.value, n.visits, n.terminal_reason, n.unexpandable_reason)
             for n in service.tree(job.id).nodes

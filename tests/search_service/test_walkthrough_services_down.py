@@ -10,18 +10,15 @@ from __future__ import annotations
 import asyncio
 import socket
 import threading
-from collections.abc import AsyncIterator
-from contextlib import ExitStack, asynccontextmanager
+from contextlib import ExitStack
 from pathlib import Path
-from typing import Any
 
-from common.cache import MemoryPageCache
 from common.db import make_engine, session_factory
 from common.db.migrate import upgrade
 from common.llm.scripted import ScriptedBackend
 from common.settings import Settings
 from services.search.jobs import JobService
-from services.search.runner import http_environment, run_job
+from services.search.runner import http_environment, memory_page_cache, run_job
 from services.search.schemas import JobCreate
 from services.world_model.app import create_app as world_model_app
 from services.world_model.role import WorldModel
@@ -34,13 +31,6 @@ def _closed_port_url() -> str:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return f"http://127.0.0.1:{s.getsockname()[1]}"
-
-
-@asynccontextmanager
-async def _memory_cache(
-    _settings: Settings, claim: Any, world_model_id: str
-) -> AsyncIterator[MemoryPageCache]:
-    yield MemoryPageCache(world_model_id=world_model_id, scope="job", job_id=claim.id)
 
 
 def test_job_with_world_model_down_fails_naming_it_and_its_command(tmp_path: Path, site: Site) -> None:
@@ -58,7 +48,7 @@ def test_job_with_world_model_down_fails_naming_it_and_its_command(tmp_path: Pat
             reward={"url": urls["reward"], "auth_token": MODEL_TOKEN},
             search={"service_wait_s": 0},
         )
-        env = http_environment(settings, sessions, open_cache=_memory_cache)
+        env = http_environment(settings, sessions, open_cache=memory_page_cache)
         service = JobService(sessions, settings, enqueue=lambda _job_id: None)
         request = JobCreate(
             objective=OBJECTIVE, start_url=site.root_url, observation=site.root_page, iterations=3
@@ -98,7 +88,7 @@ def test_a_world_model_that_comes_back_during_the_wait_is_waited_for(tmp_path: P
             reward={"url": urls["reward"], "auth_token": MODEL_TOKEN},
             search={"service_wait_s": 60},
         )
-        env = http_environment(settings, sessions, open_cache=_memory_cache)
+        env = http_environment(settings, sessions, open_cache=memory_page_cache)
         service = JobService(sessions, settings, enqueue=lambda _job_id: None)
         request = JobCreate(
             objective=OBJECTIVE, start_url=site.root_url, observation=site.root_page, iterations=3

@@ -16,11 +16,10 @@ from common.db import make_engine, session_factory
 from common.db.migrate import upgrade
 from common.settings import Settings
 from services.search.jobs import JobService
-from services.search.runner import http_environment, run_job
+from services.search.runner import http_environment, memory_page_cache, run_job
 from services.search.schemas import JobCreate
 from tests.search_service.harness import MODEL_TOKEN, model_services
 from tests.search_service.scripted_site import OBJECTIVE, Script, Site
-from tests.search_service.test_walkthrough_services_down import _memory_cache
 
 
 @pytest.mark.parametrize(("role", "setting"), [("policy", "POLICY"), ("world_model", "WORLD_MODEL"),
@@ -36,7 +35,7 @@ def test_a_refused_model_token_fails_the_job_naming_the_setting(
         sections = {r: {"url": urls[r], "auth_token": MODEL_TOKEN} for r in urls}
         sections[role]["auth_token"] = "not-the-token"
         settings = Settings(_env_file=None, database_url=url, **sections)
-        env = http_environment(settings, sessions, open_cache=_memory_cache)
+        env = http_environment(settings, sessions, open_cache=memory_page_cache)
         service = JobService(sessions, settings, enqueue=lambda _job_id: None)
         request = JobCreate(
             objective=OBJECTIVE, start_url=site.root_url, observation=site.root_page, iterations=3
