@@ -98,14 +98,28 @@ def serve_openai(
     adapter_path: str | None = typer.Option(None, help="a PEFT (LoRA) adapter directory"),
     device: str = typer.Option("auto", help="cpu, cuda, cuda:1, ... (auto: cuda when available)"),
     max_model_len: int | None = typer.Option(None, help="context length (default: the model's own)"),
+    alias: list[str] = typer.Option(
+        [], help="another model name to answer to (repeatable), e.g. each role's WEBSYNTH_*__LLM__MODEL"
+    ),
     api_key: str | None = typer.Option(None, help="require 'Authorization: Bearer <key>'"),
     host: str = typer.Option("127.0.0.1", help="address to bind"),
     port: int = typer.Option(8000, help="port to bind"),
+    max_concurrency: int | None = typer.Option(
+        None, min=1, help="requests generating at once (default: WEBSYNTH_LOCAL_LLM__MAX_CONCURRENCY, 1)"
+    ),
+    max_queue: int | None = typer.Option(
+        None, min=0, help="requests waiting beyond those, then 503 (default: WEBSYNTH_LOCAL_LLM__MAX_QUEUE, 8)"
+    ),
+    threads: int | None = typer.Option(
+        None, min=1, help="torch CPU threads (default: WEBSYNTH_LOCAL_LLM__THREADS, else torch's choice)"
+    ),
 ) -> None:
-    """Start a local OpenAI-compatible server (/v1/chat/completions, /v1/models) over a checkpoint."""
+    """Start a local OpenAI-compatible server (/v1/chat/completions, /v1/models, /health, /metrics)."""
     from common.llm.smollm2 import ensure_smollm2_checkpoint
     from services.openai_compat import serve
 
+    settings_now = Settings()
+    local = settings_now.local_llm
     ensure_port_free("OpenAI-compatible server", host, port)
     try:
         path = model_path or str(ensure_smollm2_checkpoint())
@@ -122,8 +136,18 @@ def serve_openai(
         max_model_len=max_model_len,
     )
     try:
-        serve(settings, host=host, port=port, api_key=api_key, log_level=Settings().log_level.lower())
-    except LLMError as exc:  # the checkpoint is loaded before uvicorn starts
+        serve(
+            settings,
+            host=host,
+            port=port,
+            aliases=alias,
+            api_key=api_key,
+            log_level=settings_now.log_level.lower(),
+            max_concurrency=max_concurrency or local.max_concurrency,
+            max_queue=max_queue if max_queue is not None else local.max_queue,
+            threads=threads or local.threads,
+        )
+    except LLMError as exc:  # a checkpoint that cannot be loaded stops the server
         typer.echo(f"cannot start the OpenAI-compatible server: {exc} (see --model-path)", err=True)
         raise typer.Exit(2) from exc
 

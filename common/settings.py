@@ -103,6 +103,15 @@ class SearchSettings(BaseModel):
     outage_backoff_s: float = 5.0
 
 
+class LocalLLMSettings(BaseModel):
+    """``websynth serve openai``, the local OpenAI-compatible server (its flags override these)."""
+
+    max_concurrency: int = Field(1, ge=1)  # requests generating at once
+    # requests waiting beyond those; a request past the queue is answered 503 with Retry-After
+    max_queue: int = Field(8, ge=0)
+    threads: int | None = Field(None, ge=1)  # torch CPU threads (default: torch's own choice)
+
+
 class Settings(BaseSettings):
     model_config = SettingsConfigDict(
         env_prefix="WEBSYNTH_", env_nested_delimiter="__", env_file=".env", extra="ignore"
@@ -119,6 +128,7 @@ class Settings(BaseSettings):
     world_model: WorldModelSettings = Field(default_factory=WorldModelSettings)
     reward: RewardSettings = Field(default_factory=RewardSettings)
     search: SearchSettings = Field(default_factory=SearchSettings)
+    local_llm: LocalLLMSettings = Field(default_factory=LocalLLMSettings)
 
 
 @lru_cache(maxsize=1)

@@ -99,6 +99,7 @@ class LLMBackend(Protocol):
         seed: int | None = None,
         stop: list[str] | None = None,
         constraint: Constraint | None = None,
+        continue_final_message: bool = False,
     ) -> Generation: ...
 
     async def aclose(self) -> None: ...

@@ -9,7 +9,16 @@ repeated ``n`` times. A seed fixes the texts: the global torch generator is fork
 restored around the call.
 
 ``generate`` blocks, so it runs in a worker thread and a lock lets one call at a time use the
-model; the event loop keeps serving other requests meanwhile.
+model; the event loop keeps serving other requests meanwhile. Cancelling the awaiting task (a
+client that went away) stops the generation within one decoding step: a stopping criterion reads
+the call's cancel flag after every token, and a call still waiting for the lock gives up its turn.
+The cancelled call waits for its thread to stop before it re-raises, so the model is free again
+and ``stats`` is exact.
+
+``continue_final_message=True`` continues the last (assistant) message instead of opening a new
+turn: the chat template is rendered without a generation prompt and cut after that message's
+content (transformers' ``continue_final_message``), and the returned text is the continuation
+only, as vLLM's chat API answers ``continue_final_message=True, add_generation_prompt=False``.
 
 Supported constraints: ``regex`` and ``choice`` (see ``common.llm.constraints``); ``json_schema``
 raises ``LLMRequestError``.
@@ -18,9 +27,12 @@ raises ``LLMRequestError``.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import inspect
+import logging
 import threading
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -34,6 +46,46 @@ from common.llm.base import (
     check_request,
     cut_at_stop,
 )
+
+log = logging.getLogger(__name__)
+_LOCK_POLL_S = 0.05  # how often a call waiting for the model checks whether it was cancelled
+
+
+@dataclass
+class DecodeRun:
+    """One ``generate`` call as its worker thread runs it: decoding steps done and the cancel flag.
+
+    ``steps`` is the number of tokens each row has generated so far (the stopping criterion counts
+    them); ``cancelled_at`` is ``steps`` at the moment cancellation was asked for.
+    """
+
+    rows: int = 1
+    steps: int = 0
+    cancelled_at: int | None = None
+    _flag: threading.Event = field(default_factory=threading.Event, repr=False)
+
+    @property
+    def cancelled(self) -> bool:
+        return self._flag.is_set()
+
+    def cancel(self) -> None:
+        if self.cancelled_at is None:
+            self.cancelled_at = self.steps
+        self._flag.set()
+
+    @property
+    def steps_after_cancel(self) -> int:
+        return 0 if self.cancelled_at is None else self.steps - self.cancelled_at
+
+
+@dataclass
+class DecodeStats:
+    """What the backend has decoded since it was loaded, cancelled calls included (for ``/metrics``)."""
+
+    tokens: int = 0  # every generated token, all rows, finished or cancelled
+    cancelled: int = 0  # calls cancelled while waiting or generating
+    tokens_after_cancel: int = 0  # tokens generated between a cancel and the stop, all rows
+    last_cancelled: DecodeRun | None = None
 
 
 class TransformersBackend:
@@ -84,10 +136,35 @@ class TransformersBackend:
         )
         self._lock = threading.Lock()
         self._trie = None
+        self.stats = DecodeStats()
+        self.running: DecodeRun | None = None  # the call that holds the model now
         # transformers 5.2x renamed the KV-cache argument and output field past_key_values -> cache
         base = network.get_base_model() if hasattr(network, "get_base_model") else network
         forward_args = inspect.signature(base.forward).parameters
         self._cache_key = "cache" if "cache" in forward_args else "past_key_values"
+        self.info = {
+            "model": self.model,
+            "path": str(path),
+            "gguf_file": gguf_file,
+            "adapter": str(adapter_path) if adapter_path is not None else None,
+            "dtype": str(dtype).removeprefix("torch."),
+            "device": self.device,
+            "threads": torch.get_num_threads(),
+            "parameters": sum(p.numel() for p in self.network.parameters()),
+            "max_model_len": self.max_model_len,
+        }
+        log.info(
+            "loaded %s from %s%s: adapter %s, %s on %s, %d torch threads, %.1fM parameters, context %s",
+            self.model,
+            path,
+            f" ({gguf_file})" if gguf_file else "",
+            self.info["adapter"] or "none",
+            self.info["dtype"],
+            self.device,
+            self.info["threads"],
+            self.info["parameters"] / 1e6,
+            self.max_model_len,
+        )
 
     async def generate(
         self,
@@ -99,24 +176,67 @@ class TransformersBackend:
         seed: int | None = None,
         stop: list[str] | None = None,
         constraint: Constraint | None = None,
+        continue_final_message: bool = False,
     ) -> Generation:
         check_request(messages, n, temperature, max_tokens)
+        if continue_final_message and messages[-1]["role"] != "assistant":
+            raise LLMRequestError(
+                "continue_final_message needs an assistant message last (the text to continue), "
+                f"got a {messages[-1]['role']} message"
+            )
         pattern = None
         if constraint is not None:
             from common.llm.constraints import constraint_pattern
 
             pattern = constraint_pattern(constraint)
         start = time.perf_counter()
-        try:
-            generation = await asyncio.to_thread(
-                self._generate_blocking, messages, n, temperature, max_tokens, seed, stop, pattern
+        run = DecodeRun()
+        work = asyncio.ensure_future(
+            asyncio.to_thread(
+                self._generate_blocking,
+                messages,
+                n,
+                temperature,
+                max_tokens,
+                seed,
+                stop,
+                pattern,
+                continue_final_message,
+                run,
             )
+        )
+        try:
+            generation = await asyncio.shield(work)
+        except asyncio.CancelledError:
+            run.cancel()
+            # the thread stops within one decoding step; let it, so the model is free again (a
+            # failure now has nobody to go to: the caller is gone)
+            with contextlib.suppress(Exception):
+                await work
+            self._count_cancelled(run, time.perf_counter() - start)
+            raise
         except RuntimeError as exc:  # torch failures, out of memory included
             if isinstance(exc, LLMError):
                 raise
             raise LLMError(f"transformers generation failed: {type(exc).__name__}: {exc}") from exc
+        assert generation is not None  # only a cancelled run returns None
         generation.latency_s = time.perf_counter() - start
         return generation
+
+    def _count_cancelled(self, run: DecodeRun, seconds: float) -> None:
+        self.stats.cancelled += 1
+        self.stats.tokens_after_cancel += run.steps_after_cancel * run.rows
+        self.stats.last_cancelled = run
+        if run.steps == 0 and run.cancelled_at == 0:
+            log.info("generation cancelled before it started (%.2f s after the call)", seconds)
+        else:
+            log.info(
+                "generation cancelled after %d tokens per row x %d rows (%d steps after the cancel), %.2f s",
+                run.steps,
+                run.rows,
+                run.steps_after_cancel,
+                seconds,
+            )
 
     def _generate_blocking(
         self,
@@ -127,11 +247,19 @@ class TransformersBackend:
         seed: int | None,
         stop: list[str] | None,
         pattern: Any,
-    ) -> Generation:
+        continue_final_message: bool,
+        run: DecodeRun,
+    ) -> Generation | None:
         import torch
+        from transformers import StoppingCriteriaList
 
         try:
-            prompt = self.tokenizer.apply_chat_template(messages, tokenize=False, add_generation_prompt=True)
+            prompt = self.tokenizer.apply_chat_template(
+                messages,
+                tokenize=False,
+                add_generation_prompt=not continue_final_message,
+                continue_final_message=continue_final_message,
+            )
         except Exception as exc:  # the template's own checks (e.g. roles it cannot render) raise anything
             raise LLMRequestError(f"the chat template rejected the messages: {exc}") from exc
         encoded = self.tokenizer(prompt, return_tensors="pt", add_special_tokens=False).to(self.device)
@@ -143,11 +271,13 @@ class TransformersBackend:
             )
         sample = temperature > 0
         rows = n if sample else 1
+        run.rows = rows
         kwargs: dict[str, Any] = {
             "max_new_tokens": max_tokens,
             "do_sample": sample,
             "eos_token_id": self.end_ids,
             "pad_token_id": self.pad_id,
+            "stopping_criteria": StoppingCriteriaList([_CancelCheck(run)]),
         }
         if sample:
             kwargs.update(temperature=temperature, top_k=0, top_p=1.0)
@@ -155,14 +285,29 @@ class TransformersBackend:
             kwargs.update(temperature=None, top_k=None, top_p=None)
         if stop:
             kwargs.update(stop_strings=list(stop), tokenizer=self.tokenizer)
-        with self._lock:
+        while not self._lock.acquire(timeout=_LOCK_POLL_S):
+            if run.cancelled:
+                return None
+        try:
+            if run.cancelled:
+                return None
+            self.running = run
             if pattern is not None:
                 kwargs["logits_processor"] = [self._regex_processor(pattern, prompt_len, temperature)]
             devices = [self.device] if self.device.startswith("cuda") else []
             with torch.random.fork_rng(devices=devices), torch.inference_mode():
                 if seed is not None:
                     torch.manual_seed(seed)
-                output = self.network.generate(**self._rows_with_shared_prefill(encoded, rows), **kwargs)
+                inputs = self._rows_with_shared_prefill(encoded, rows)
+                if run.cancelled:  # a long prompt's prefill is one step too
+                    return None
+                output = self.network.generate(**inputs, **kwargs)
+        finally:
+            self.stats.tokens += run.steps * run.rows
+            self.running = None
+            self._lock.release()
+        if run.cancelled:
+            return None
         rows = output[:, prompt_len:].tolist()
         completions = [self._completion(row, stop) for row in rows]
         if not sample:
@@ -216,6 +361,23 @@ class TransformersBackend:
 
     async def aclose(self) -> None:
         self._trie = None
+
+
+class _CancelCheck:
+    """A stopping criterion that counts decoding steps and stops every row once the run is cancelled.
+
+    ``generate`` calls it after each new token, so a cancel takes effect after at most the one
+    step that was running when it came.
+    """
+
+    def __init__(self, run: DecodeRun) -> None:
+        self.run = run
+
+    def __call__(self, input_ids: Any, scores: Any, **kwargs: Any) -> Any:
+        import torch
+
+        self.run.steps += 1
+        return torch.full((input_ids.shape[0],), self.run.cancelled, dtype=torch.bool, device=input_ids.device)
 
 
 def _end_token_ids(tokenizer: Any, network: Any) -> list[int]:
