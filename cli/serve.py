@@ -108,7 +108,7 @@ def serve_openai(
         None, min=1, help="requests generating at once (default: WEBSYNTH_LOCAL_LLM__MAX_CONCURRENCY, 1)"
     ),
     max_queue: int | None = typer.Option(
-        None, min=0, help="requests waiting beyond those, then 503 (default: WEBSYNTH_LOCAL_LLM__MAX_QUEUE, 8)"
+        None, min=0, help="requests waiting beyond those, then 503 (default: WEBSYNTH_LOCAL_LLM__MAX_QUEUE)"
     ),
     threads: int | None = typer.Option(
         None, min=1, help="torch CPU threads (default: WEBSYNTH_LOCAL_LLM__THREADS, else torch's choice)"

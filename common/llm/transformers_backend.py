@@ -377,7 +377,8 @@ class _CancelCheck:
         import torch
 
         self.run.steps += 1
-        return torch.full((input_ids.shape[0],), self.run.cancelled, dtype=torch.bool, device=input_ids.device)
+        rows = input_ids.shape[0]
+        return torch.full((rows,), self.run.cancelled, dtype=torch.bool, device=input_ids.device)
 
 
 def _end_token_ids(tokenizer: Any, network: Any) -> list[int]:

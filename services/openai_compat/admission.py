@@ -60,4 +60,5 @@ class Admission:
             self.running -= 1
             self._slots.release()
             took = time.perf_counter() - started
-            self._mean_s = took if self._mean_s is None else _SMOOTHING * took + (1 - _SMOOTHING) * self._mean_s
+            before = took if self._mean_s is None else self._mean_s
+            self._mean_s = _SMOOTHING * took + (1 - _SMOOTHING) * before

@@ -80,7 +80,7 @@ class ServerMetrics:
             registry=self.registry,
         )
         queue_depth = Gauge(
-            "websynth_llm_queue_depth", "Chat completions waiting for a generating slot", registry=self.registry
+            "websynth_llm_queue_depth", "Chat completions waiting for a slot", registry=self.registry
         )
         queue_depth.set_function(lambda: admission.waiting)
         running = Gauge(
