@@ -239,3 +239,62 @@ def test_serve_runs_a_real_uvicorn_process_from_settings(tmp_path) -> None:
     assert health == {"status": "ok", "backend": "scripted", "model": "demo"}
     assert [c.message.content for c in response.choices] == ["click [12]", "go_back"]
     assert response.usage.completion_tokens == 3
+
+
+@pytest.mark.parametrize(
+    ("flags", "last_role", "param", "reason"),
+    [
+        (
+            {"continue_final_message": True},
+            "assistant",
+            "add_generation_prompt",
+            "add_generation_prompt=false",
+        ),
+        ({"add_generation_prompt": False}, "assistant", "add_generation_prompt", "only served with"),
+        (
+            {"continue_final_message": True, "add_generation_prompt": False},
+            "user",
+            "messages",
+            "assistant message last",
+        ),
+    ],
+)
+def test_inconsistent_continuation_flags_are_a_400(
+    tiny_url, messages, flags, last_role, param, reason
+) -> None:
+    turns = [*messages, {"role": last_role, "content": "URL: http://localhost:7770/"}]
+    response = post(tiny_url, {"model": "tiny", "messages": turns, "max_tokens": 4, **flags})
+    assert response.status_code == 400, response.text
+    error = response.json()["error"]
+    assert error["param"] == param and reason in error["message"]
+
+
+@pytest.mark.anyio
+async def test_continue_final_message_is_served_as_vllm_serves_it(tiny_url, tiny_backend, messages) -> None:
+    turns = [*messages, {"role": "assistant", "content": "URL: http://localhost:7770/\n"}]
+    flags = {"continue_final_message": True, "add_generation_prompt": False}
+    response = post(
+        tiny_url, {"model": "tiny", "messages": turns, "max_tokens": 5, "temperature": 0, **flags}
+    )
+    assert response.status_code == 200, response.text
+    direct = await tiny_backend.generate(turns, max_tokens=5, temperature=0, continue_final_message=True)
+    assert response.json()["choices"][0]["message"]["content"] == direct.texts[0]
+    assert response.json()["usage"]["prompt_tokens"] == direct.prompt_tokens
+
+
+def test_a_backend_that_cannot_continue_a_message_is_a_400(messages) -> None:
+    def reply(msgs, *, n, seed, temperature):
+        return ["x"] * n
+
+    class ScriptedOneTurnBackend(ScriptedBackend):
+        """A backend whose generate has no continue_final_message (as the scripted one had)."""
+
+        async def generate(self, messages, **kwargs):
+            return await super().generate(messages, **kwargs)
+
+    turns = [*messages, {"role": "assistant", "content": "so far"}]
+    flags = {"continue_final_message": True, "add_generation_prompt": False}
+    with running_server(create_app(ScriptedOneTurnBackend(reply), "s")) as url:
+        response = httpx.post(f"{url}/v1/chat/completions", json={"model": "s", "messages": turns, **flags})
+    assert response.status_code == 400
+    assert response.json()["error"]["param"] == "continue_final_message"

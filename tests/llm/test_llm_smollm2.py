@@ -105,3 +105,26 @@ async def test_loading_the_gguf_directly_matches_the_converted_checkpoint(smollm
     assert len(from_gguf.completions) == 2
     assert from_gguf.texts == converted.texts
     assert from_gguf.prompt_tokens == converted.prompt_tokens
+
+
+@pytest.mark.slow
+async def test_smollm2_continuing_a_message_gives_the_tail_of_the_one_shot_reply(smollm2) -> None:
+    """The two-phase prediction of the URL cache: a URL line first, then the page continued from it."""
+    messages = [{"role": "user", "content": "List three web browsers, one per line."}]
+    one_shot = await smollm2.generate(messages, max_tokens=24, temperature=0, seed=1)
+    tokenizer = smollm2.tokenizer
+    prompt = tokenizer.apply_chat_template(messages, tokenize=False, add_generation_prompt=True)
+    generated = tokenizer(prompt + one_shot.texts[0], add_special_tokens=False)["input_ids"][
+        one_shot.prompt_tokens :
+    ]
+    prefix = tokenizer.decode(generated[:10])
+    assert one_shot.texts[0].startswith(prefix) and len(set(prefix.split())) > 2  # real text, not noise
+    continued = await smollm2.generate(
+        [*messages, {"role": "assistant", "content": prefix}],
+        max_tokens=14,
+        temperature=0,
+        seed=1,
+        continue_final_message=True,
+    )
+    assert continued.prompt_tokens == one_shot.prompt_tokens + 10
+    assert prefix + continued.texts[0] == one_shot.texts[0]

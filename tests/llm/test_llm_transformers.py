@@ -207,3 +207,63 @@ async def test_engine_failures_become_llm_errors(tiny_backend, messages, monkeyp
     monkeypatch.setattr(tiny_backend.network, "generate", out_of_memory)
     with pytest.raises(LLMError, match="transformers generation failed: RuntimeError: DefaultCPUAllocator"):
         await tiny_backend.generate(messages, max_tokens=4)
+
+
+def one_shot_and_prefix(backend, messages, generation, k: int) -> tuple[str, str]:
+    """The text of the first ``k`` generated tokens, and the rest of the one-shot text."""
+    tokenizer = backend.tokenizer
+    prompt = tokenizer.apply_chat_template(messages, tokenize=False, add_generation_prompt=True)
+    ids = tokenizer(prompt + generation.texts[0], add_special_tokens=False)["input_ids"]
+    generated = ids[generation.prompt_tokens :]
+    prefix = tokenizer.decode(generated[:k])
+    assert generation.texts[0].startswith(prefix)
+    return prefix, generation.texts[0][len(prefix) :]
+
+
+async def test_a_continued_message_yields_the_tail_of_the_one_shot_generation(tiny_backend, messages) -> None:
+    one_shot = await tiny_backend.generate(messages, max_tokens=12, temperature=0, seed=4)
+    prefix, tail = one_shot_and_prefix(tiny_backend, messages, one_shot, k=5)
+    continued = await tiny_backend.generate(
+        [*messages, {"role": "assistant", "content": prefix}],
+        max_tokens=7,
+        temperature=0,
+        seed=4,
+        continue_final_message=True,
+    )
+    # the continued prompt is the one-shot prompt plus the five tokens, so greedy goes on alike
+    assert continued.prompt_tokens == one_shot.prompt_tokens + 5
+    assert continued.texts == [tail]  # the continuation only, not the prefix again
+    assert continued.completion_tokens == 7
+
+
+async def test_continuing_needs_an_assistant_message_last(tiny_backend, messages) -> None:
+    with pytest.raises(LLMRequestError, match="needs an assistant message last"):
+        await tiny_backend.generate(messages, max_tokens=4, continue_final_message=True)
+
+
+async def test_a_cancelled_call_stops_within_one_step_and_frees_the_model(tiny_backend, messages) -> None:
+    before = tiny_backend.stats.cancelled
+    task = asyncio.create_task(tiny_backend.generate(messages, max_tokens=1900, temperature=0))
+    while tiny_backend.running is None or tiny_backend.running.steps < 3:
+        await asyncio.sleep(0.001)
+    task.cancel()
+    with pytest.raises(asyncio.CancelledError):
+        await task
+    run = tiny_backend.stats.last_cancelled
+    assert tiny_backend.stats.cancelled == before + 1
+    assert run.steps_after_cancel <= 1 and run.steps < 1900
+    assert tiny_backend.running is None
+    # a call cancelled while it waits for the model never runs
+    first = asyncio.create_task(tiny_backend.generate(messages, max_tokens=1900, temperature=0))
+    while tiny_backend.running is None:
+        await asyncio.sleep(0.001)
+    waiting = asyncio.create_task(tiny_backend.generate(messages, max_tokens=1900, temperature=0))
+    await asyncio.sleep(0.05)
+    waiting.cancel()
+    with pytest.raises(asyncio.CancelledError):
+        await waiting
+    assert tiny_backend.stats.last_cancelled.steps == 0
+    first.cancel()
+    with pytest.raises(asyncio.CancelledError):
+        await first
+    assert tiny_backend.stats.cancelled == before + 3
