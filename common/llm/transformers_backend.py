@@ -154,7 +154,7 @@ class TransformersBackend:
             "max_model_len": self.max_model_len,
         }
         log.info(
-            "loaded %s from %s%s: adapter %s, %s on %s, %d torch threads, %.1fM parameters, context %s",
+            "loaded %s from %s%s: adapter %s, %s on %s, torch threads %d, %.1fM parameters, context %s",
             self.model,
             path,
             f" ({gguf_file})" if gguf_file else "",
