@@ -17,6 +17,7 @@ import contextlib
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from playwright.sync_api import Browser, BrowserContext, CDPSession, Page, Request, Route
 from playwright.sync_api import Error as PlaywrightError
@@ -143,8 +144,13 @@ class BrowserEnv:
         self._refused_navigations: set[Request] = set()
 
     # ------------------------------------------------------------------ lifecycle
-    def reset(self, url: str | None = None) -> Snapshot:
-        """Close everything, open a fresh context (no cookies or storage) and one tab at ``url``."""
+    def reset(self, url: str | None = None, *, storage_state: str | Path | dict | None = None) -> Snapshot:
+        """Close everything, open a fresh context and one tab at ``url``.
+
+        The context has no cookies or storage, unless ``storage_state`` gives a stored login
+        (Playwright's ``storage_state`` JSON, a file or its parsed dict, as WebArena's
+        ``.auth/<site>_state.json``).
+        """
         self.close()
         self.refused = []
         self._refused_navigations = set()
@@ -153,6 +159,7 @@ class BrowserEnv:
             device_scale_factor=1,
             service_workers="block",  # so the route below sees every request
             accept_downloads=False,
+            storage_state=str(storage_state) if isinstance(storage_state, Path) else storage_state,
         )
         context.set_default_timeout(self.config.action_timeout_ms)
         context.set_default_navigation_timeout(self.config.navigation_timeout_ms)

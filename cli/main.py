@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from cli import client, collect, demo, ops, serve
+from cli import capture, client, collect, demo, ops, serve
 
 app = typer.Typer(
     name="websynth",
@@ -19,6 +19,7 @@ serve.register(serve_app)
 ops.register(app, serve_app)
 client.register(app)
 collect.register(app)
+capture.register(app)
 demo.register(app)
 
 if __name__ == "__main__":
