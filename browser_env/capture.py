@@ -74,13 +74,18 @@ def capture_start_page(
     urls = [u.strip() for u in start_url.split(TAB_SEPARATOR) if u.strip()]
     if not urls:
         raise CaptureError("the start URL is empty")
+    env.reset(storage_state=storage_state)
+    refused = env.allowlist.reason_refused(urls[0])
+    if refused is not None:
+        raise CaptureError(f"start url {urls[0]} refused: {refused} (allow its host)")
     try:
-        snapshot = env.reset(urls[0], storage_state=storage_state)
-    except ValueError as exc:  # refused by the allowlist
-        raise CaptureError(str(exc)) from exc
+        response = env.page.goto(urls[0])
     except PlaywrightError as exc:
         message = str(exc).splitlines()[0]
         raise CaptureError(f"cannot open {urls[0]}: {message}", unreachable="net::ERR_" in message) from exc
+    if response is not None and response.status >= 400:  # an error page is no start page
+        raise CaptureError(f"{urls[0]} answered HTTP {response.status} {response.status_text}".rstrip())
+    snapshot = env.observe()
     for url in urls[1:]:
         for action in ("new_tab", f"goto [{url}]"):
             result = env.step(action)

@@ -241,7 +241,10 @@ def save_login(
 
 
 def check_login(browser: Browser, state_file: Path, url: str, expect: str | None = None) -> str | None:
-    """Why ``url`` does not look logged in with ``state_file`` (redirected, text missing), or None."""
+    """Why ``url`` does not look logged in with ``state_file`` (redirected, text missing), or None.
+
+    The text is looked for in what the page shows, not in its source (a script may hold it).
+    """
     context = browser.new_context(storage_state=str(state_file))
     try:
         page = context.new_page()
@@ -249,7 +252,7 @@ def check_login(browser: Browser, state_file: Path, url: str, expect: str | None
         page.wait_for_load_state("load")
         if page.url.rstrip("/") != url.rstrip("/"):
             return f"{url} redirected to {page.url} (a login page?)"
-        if expect and expect not in page.content():
+        if expect and expect not in page.locator("body").inner_text():
             return f"{url} does not show {expect!r}"
         return None
     except PlaywrightError as exc:

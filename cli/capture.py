@@ -26,7 +26,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 EXIT_FAILED, EXIT_INPUT, EXIT_UNREACHABLE = 1, 2, 3
 LOOPBACK = ("127.0.0.1", "localhost")
 
-err = Console(stderr=True)
+err = Console(stderr=True, soft_wrap=True)  # commands in messages stay copyable, never cut
 
 
 def _fail(message: str, code: int) -> typer.Exit:
