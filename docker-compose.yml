@@ -208,10 +208,15 @@ services:
       context: .
       target: local
     profiles: ["cpu"]
+    # one checkpoint answers to the model name each role asks for (the same .env lines the gpu
+    # profile's adapters are named by), so switching profiles needs no edits
     command: >-
       websynth serve openai --host 0.0.0.0 --port 8000 --device cpu
       --model-path ${LOCAL_LLM_MODEL_PATH:-/models/Qwen2.5-0.5B-Instruct}
       --model ${LOCAL_LLM_MODEL:-qwen2.5-0.5b}
+      --alias ${WEBSYNTH_POLICY__LLM__MODEL:-policy}
+      --alias ${WEBSYNTH_WORLD_MODEL__LLM__MODEL:-world_model}
+      --alias ${WEBSYNTH_REWARD__LLM__MODEL:-reward}
       ${LOCAL_LLM_EXTRA_ARGS:-}
     volumes:
       - ${MODELS_DIR:-./models}:/models:ro
@@ -219,8 +224,9 @@ services:
     networks:
       default:
         aliases: [llm]
+    # /health answers 200 only once the model is loaded (/health/live: the process is up)
     healthcheck:
-      test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://localhost:8000/healthz', timeout=5)"]
+      test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://localhost:8000/health', timeout=5)"]
       interval: 15s
       timeout: 10s
       retries: 10

@@ -26,6 +26,7 @@ from services.search.schemas import SearchOptions
 from services.search.tasks_io import ConfigRejection, TaskFileError, config_jobs, parse_task_file
 
 FINISHED = {"succeeded", "failed", "cancelled"}
+FULL_ID_LENGTH = 36  # a job id is a UUID
 EXIT_REFUSED, EXIT_INPUT, EXIT_UNREACHABLE = 1, 2, 3
 
 out = Console()
@@ -97,8 +98,8 @@ class SearchApi:
             )
         if status == 404:
             hint = ""
-            if str(detail).startswith("no job with id"):  # e.g. the 8-character id of a progress bar
-                hint = " (give the whole id that `websynth submit` printed)"
+            if str(detail).startswith("no job with id"):
+                hint = " (nor does any job's id start with it; `websynth submit` printed the ids)"
             raise CliError(f"{what}: {detail}{hint}")
         raise CliError(f"{what}: the search API answered {status}: {detail}")
 
@@ -139,6 +140,29 @@ def api_session(url: str | None, token: str | None) -> Iterator[SearchApi]:
             yield api
     finally:
         api.close()
+
+
+def resolve_job_id(api: SearchApi, given: str) -> str:
+    """The whole id of the job ``given`` names: the id itself, or a unique start of one.
+
+    The progress bars print the first 8 characters of each id; those are looked up in the job
+    list (every page of it). More than one match is an error naming them; none leaves ``given``
+    as it is, so the API's 404 says there is no such job.
+    """
+    if len(given) >= FULL_ID_LENGTH:
+        return given
+    matches: list[str] = []
+    offset: int | None = 0
+    while offset is not None:
+        page = api.json("GET", "/v1/jobs", "list jobs", params={"limit": 500, "offset": offset})
+        matches += [j["id"] for j in page["items"] if j["id"].startswith(given)]
+        offset = page.get("next_offset")
+    if given in matches or not matches:
+        return given
+    if len(matches) == 1:
+        return matches[0]
+    shown = ", ".join(matches[:5]) + (f" and {len(matches) - 5} more" if len(matches) > 5 else "")
+    raise CliError(f"{given} is the start of {len(matches)} job ids ({shown}): give more of it", EXIT_INPUT)
 
 
 # --- task files ----------------------------------------------------------------------------------
@@ -407,12 +431,13 @@ def submit(
 
 
 def status(
-    job_id: str = typer.Argument(..., help="the job's id"),
+    job_id: str = typer.Argument(..., help="the job's id, or its start (the 8 characters progress prints)"),
     api_url: str | None = ApiOption,
     token: str | None = TokenOption,
 ) -> None:
     """One line: the job's status and progress."""
     with api_session(api_url, token) as api:
+        job_id = resolve_job_id(api, job_id)
         job = api.json("GET", f"/v1/jobs/{job_id}", f"job {job_id}")
         p = job["progress"]
         total = job["settings"].get("iterations")
@@ -426,12 +451,13 @@ def status(
 
 
 def show(
-    job_id: str = typer.Argument(..., help="the job's id"),
+    job_id: str = typer.Argument(..., help="the job's id, or its start (the 8 characters progress prints)"),
     api_url: str | None = ApiOption,
     token: str | None = TokenOption,
 ) -> None:
     """The job in full: status, progress, cost by model role, and its best trajectory as actions."""
     with api_session(api_url, token) as api:
+        job_id = resolve_job_id(api, job_id)
         job = api.json("GET", f"/v1/jobs/{job_id}", f"job {job_id}")
         p, cost = job["progress"], job["cost"]
         out.print(f"[bold]job {job['id']}[/]  {job['status']}", highlight=False)
@@ -474,12 +500,13 @@ def show(
 
 
 def cancel(
-    job_id: str = typer.Argument(..., help="the job's id"),
+    job_id: str = typer.Argument(..., help="the job's id, or its start (the 8 characters progress prints)"),
     api_url: str | None = ApiOption,
     token: str | None = TokenOption,
 ) -> None:
     """Ask a job to stop (a running job stops after its current iteration)."""
     with api_session(api_url, token) as api:
+        job_id = resolve_job_id(api, job_id)
         job = api.json("POST", f"/v1/jobs/{job_id}/cancel", f"job {job_id}")
         out.print(
             f"job {job['id']}: {job['status']}" + (" (cancel requested)" if job["cancel_requested"] else ""),

@@ -19,14 +19,19 @@ def serve_search(
     host: str | None = typer.Option(None, help="address to bind (default: WEBSYNTH_SEARCH__HOST)"),
     port: int | None = typer.Option(None, help="port to bind (default: WEBSYNTH_SEARCH__PORT)"),
     workers: int = typer.Option(1, min=1, help="uvicorn worker processes (the API keeps no state)"),
+    insecure: bool = typer.Option(
+        False, "--insecure", help="serve a non-loopback address without WEBSYNTH_SEARCH__AUTH_TOKEN"
+    ),
 ) -> None:
     """Start the search REST API (jobs, trees, trajectories, SFT export; docs at /docs)."""
     import uvicorn
 
-    from cli.serve import ensure_port_free
+    from cli.serve import ensure_port_free, refuse_open_without_token
 
     settings = Settings()
     host, port = host or settings.search.host, port if port is not None else settings.search.port
+    token = settings.search.auth_token
+    refuse_open_without_token("search API", host, token, "WEBSYNTH_SEARCH__AUTH_TOKEN", insecure)
     ensure_port_free("search API", host, port, "WEBSYNTH_SEARCH__PORT")
     uvicorn.run(
         "services.search.api:app_from_env",

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import errno
 import importlib
+import ipaddress
 import socket
 from collections.abc import Callable
 from pathlib import Path
@@ -51,6 +52,33 @@ def ensure_port_free(what: str, host: str, port: int, setting: str | None = None
                 err=True,
             )
             raise typer.Exit(2) from None
+
+
+def is_loopback(host: str) -> bool:
+    """Whether binding ``host`` keeps a server reachable from this machine only."""
+    if host.lower() == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False  # a host name: it may resolve to any interface
+
+
+def refuse_open_without_token(what: str, host: str, token: str | None, setting: str, insecure: bool) -> None:
+    """Exit with one line when ``host`` is reachable from other machines and no token guards it.
+
+    Anyone who reaches an open search API can submit jobs that spend the model budget, read every
+    tree and export the training data; ``--insecure`` says that is intended (a private network).
+    """
+    if token or insecure or is_loopback(host):
+        return
+    typer.echo(
+        f"refusing to start the {what} on {host}, which other machines can reach, without an auth "
+        f"token: set {setting} (clients send it as a bearer token; `websynth` reads the same setting), "
+        "bind 127.0.0.1, or pass --insecure if the network is private",
+        err=True,
+    )
+    raise typer.Exit(2)
 
 
 def _serve(command: str, host: str | None, port: int | None) -> None:

@@ -16,7 +16,10 @@ the paper's reply format, so the services parse these replies exactly as they pa
   ``go_back``.
 
 A page the site does not have (a real model upstream invented it) still gets an answer: the
-policy clicks links the page shows, the world model keeps the page, the reward gives 1.
+policy clicks links the page shows, the world model keeps the page, the reward gives 1. A task
+that is not the example site's (another objective, or a start page on another site) is refused
+with an ``LLMRequestError`` that says so and how to serve a real model: the scripts know one
+task, and their answers to any other would be nonsense that looks like a search result.
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ import random
 import re
 
 from common.actions import ActionParseError, ActionType, parse_action
+from common.llm.base import LLMRequestError
 from common.observation import parse_observation
 from common.prompts.template import Message
 from common.prompts.templates import POLICY, REFLECTION, REWARD, WORLD_MODEL
@@ -40,6 +44,38 @@ def _user(messages: list[Message], template_system: str, role: str) -> str:
     if not messages or messages[0].get("content") != template_system:
         raise ValueError(f"the {role} script was sent a prompt that is not the {role} prompt")
     return next(m["content"] for m in reversed(messages) if m["role"] == "user")
+
+
+_SECTIONS = {"policy": "POLICY", "world model": "WORLD_MODEL", "reward": "REWARD", "reflection": "REWARD"}
+
+
+def _check_task(site: Site, objective: str | None, role: str) -> None:
+    """Refuse a prompt whose objective is not the example task's (``None``: the prompt has none)."""
+    if objective is None or objective.strip() == site.task.intent.strip():
+        return
+    section = _SECTIONS[role]
+    raise LLMRequestError(
+        f"the example site's scripted {role} answers only the example task ({site.task.intent!r}), "
+        f"not {objective[:120]!r}: serve a real model for this role "
+        f"(WEBSYNTH_{section}__LLM__BACKEND=openai and its MODEL, e.g. behind `websynth serve openai`)"
+    )
+
+
+def _check_site(site: Site, page: Page | None, url: str, role: str) -> None:
+    """Refuse a page that is neither one of the site's nor at its address (another site's task)."""
+    if page is None and url and not url.startswith(site.base_url):
+        raise LLMRequestError(
+            f"the example site's scripted {role} knows only {site.base_url}, not {url[:120]!r}: "
+            "serve a real model for this role (WEBSYNTH_WORLD_MODEL__LLM__BACKEND=openai and its MODEL)"
+        )
+
+
+def _objective(text: str, start: str, end: str) -> str | None:
+    """The objective between ``start`` (at the very beginning of ``text``) and ``end``, if given."""
+    if not text.startswith(start):
+        return None
+    cut = text.find(end, len(start))
+    return text[len(start) : cut] if cut >= 0 else None
 
 
 def _between(text: str, start: str, end: str) -> str:
@@ -90,11 +126,9 @@ def policy(messages: list[Message], *, n: int, seed: int | None, temperature: fl
     """``n`` policy replies: the page's sensible actions in a seeded order, repeated when n is larger."""
     del temperature
     site = load_site()
-    observation, url = _split_url(
-        _between(
-            _user(messages, POLICY.system, "policy"), "\n\nOBSERVATION:\n", "\n\nWhat's the next action?"
-        )
-    )
+    user = _user(messages, POLICY.system, "policy")
+    _check_task(site, _objective(user, "OBJECTIVE:\n", "\n\nTRAJECTORY:\n"), "policy")
+    observation, url = _split_url(_between(user, "\n\nOBSERVATION:\n", "\n\nWhat's the next action?"))
     page = _identify(site, observation, url)
     choices = _policy_choices(site, page, observation)
     where = f"the page '{_short(page.title)}'" if page else "a page that is not part of the site"
@@ -145,9 +179,11 @@ def world_model(messages: list[Message], *, n: int, seed: int | None, temperatur
     del seed, temperature
     site = load_site()
     user = _user(messages, WORLD_MODEL.system, "world model")
+    _check_task(site, _objective(user, "OBJECTIVE:\n", "\n\nCurrent web page observation:\n"), "world model")
     observation, url = _split_url(_between(user, "Current web page observation:\n", "\n\nExecuted action:\n"))
     action = _between(user, "\n\nExecuted action:\n", "\n\nPredict the next web page observation:").strip()
     page = _identify(site, observation, url)
+    _check_site(site, page, url, "world model")
     transition, target = _next_page(site, page, action)
     if transition is not None and target is not None:
         thought = f"The action {action} opens '{_short(target.title)}'."
@@ -231,5 +267,9 @@ def reward(messages: list[Message], *, n: int, seed: int | None, temperature: fl
     site = load_site()
     system = messages[0].get("content") if messages else None
     if system == REFLECTION.system:
-        return [_reflection_reply(_user(messages, REFLECTION.system, "reflection"), site)] * n
-    return [_reward_reply(_user(messages, REWARD.system, "reward"), site)] * n
+        user = _user(messages, REFLECTION.system, "reflection")
+        _check_task(site, _objective(user, "OBJECTIVE:\n", "\n\nTRAJECTORY:\n"), "reflection")
+        return [_reflection_reply(user, site)] * n
+    user = _user(messages, REWARD.system, "reward")
+    _check_task(site, _objective(user, "** High-level Instruction **:", "\n** Action History **"), "reward")
+    return [_reward_reply(user, site)] * n

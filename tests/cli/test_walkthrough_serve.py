@@ -78,3 +78,32 @@ def test_a_role_service_with_no_model_configured_says_how_to_choose_one(
     assert "cannot start the world-model service: the scripted backend needs settings.script" in text
     assert "No model is configured: set WEBSYNTH_WORLD_MODEL__LLM__BACKEND" in text
     assert "WEBSYNTH_WORLD_MODEL__LLM__SCRIPT=example_site.scripted:world_model" in text
+
+
+def test_the_search_api_refuses_an_open_address_without_a_token(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path, taken_port: int
+) -> None:
+    monkeypatch.chdir(tmp_path)  # no .env file
+    monkeypatch.delenv("WEBSYNTH_SEARCH__AUTH_TOKEN", raising=False)
+    open_bind = ("serve", "search", "--host", "0.0.0.0", "--port", str(taken_port))
+    code, text, exc = _run(*open_bind)
+    assert code == 2 and isinstance(exc, SystemExit)
+    assert "refusing to start the search API on 0.0.0.0, which other machines can reach" in text
+    assert "set WEBSYNTH_SEARCH__AUTH_TOKEN" in text and "--insecure" in text
+    # told --insecure (or given a token) it goes on, to the port check: the port is taken, nothing starts
+    code, text, _ = _run(*open_bind, "--insecure")
+    assert code == 2 and "is already in use" in text and "refusing" not in text
+    monkeypatch.setenv("WEBSYNTH_SEARCH__AUTH_TOKEN", "s3cret")
+    code, text, _ = _run(*open_bind)
+    assert code == 2 and "is already in use" in text
+
+
+@pytest.mark.parametrize(
+    ("host", "loopback"),
+    [("127.0.0.1", True), ("127.0.0.2", True), ("::1", True), ("localhost", True), ("0.0.0.0", False),
+     ("::", False), ("192.168.1.20", False), ("search.internal", False)],
+)  # fmt: skip
+def test_which_addresses_count_as_this_machine_only(host: str, loopback: bool) -> None:
+    from cli.serve import is_loopback
+
+    assert is_loopback(host) is loopback

@@ -221,3 +221,37 @@ def test_rabbitmq_lets_a_job_hold_its_message_longer_than_a_job_may_run(resolved
     worker_env = resolved["services"]["worker"]["environment"]
     wall_time_s = float(worker_env.get("WEBSYNTH_SEARCH__WALL_TIME_S", Settings().search.wall_time_s))
     assert timeout_ms > wall_time_s * 1000
+
+
+def test_the_cpu_server_answers_to_each_roles_model_name_from_the_env_file(project: Path) -> None:
+    """No hand edits between profiles: the roles ask for their .env model names, the CPU server has them."""
+    env_file = project / ".env"
+    env_file.write_text(
+        env_file.read_text().replace(
+            "WEBSYNTH_POLICY__LLM__MODEL=policy", "WEBSYNTH_POLICY__LLM__MODEL=my-policy"
+        )
+    )
+    done = run_config(project, "--profile", "cpu")
+    assert done.returncode == 0, done.stderr
+    services = yaml.safe_load(done.stdout)["services"]
+    command = services["local-llm"]["command"]
+    words = shlex.split(command) if isinstance(command, str) else command
+    served = {words[words.index("--model") + 1]} | {
+        words[i + 1] for i, w in enumerate(words) if w == "--alias"
+    }
+    asked = {
+        services[role]["environment"][f"WEBSYNTH_{section}__LLM__MODEL"]
+        for role, section in zip(MODEL_SERVICES, ("POLICY", "WORLD_MODEL", "REWARD"), strict=True)
+    }
+    assert "my-policy" in asked and asked <= served
+    assert "localhost:8000/health'" in " ".join(
+        services["local-llm"]["healthcheck"]["test"]
+    )  # ready, not live
+
+
+def test_the_search_api_binds_every_interface_so_the_env_file_gives_it_a_token(resolved: dict) -> None:
+    """`websynth serve search` refuses a non-loopback address without a token (unless --insecure)."""
+    search = resolved["services"]["search"]
+    assert search["environment"]["WEBSYNTH_SEARCH__HOST"] == "0.0.0.0"
+    assert search["environment"]["WEBSYNTH_SEARCH__AUTH_TOKEN"]
+    assert "--insecure" not in search["command"]

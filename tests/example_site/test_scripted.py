@@ -221,3 +221,30 @@ def test_a_script_sent_the_wrong_prompt_is_a_backend_error() -> None:
     messages = reward_messages(TASK.intent, [], SITE.page(TASK.start_url).text, TASK.start_url)
     with pytest.raises(LLMError, match="not the policy prompt"):
         run(backend.generate(messages, n=1))
+
+
+OTHER = "What is the top-1 best-selling product in 2022"
+
+
+def test_another_task_is_refused_by_every_scripted_role_with_the_reason(roles) -> None:
+    """The scripts know one task: another objective gets a clear refusal, not a plausible-looking tree."""
+    policy, world_model, reward = roles
+    start = SITE.page(TASK.start_url)
+    with pytest.raises(LLMError, match="scripted policy answers only the example task") as refused:
+        run(policy.propose(PolicyRequest(objective=OTHER, observation=start.text, url=start.url, seed=1)))
+    assert "WEBSYNTH_POLICY__LLM__BACKEND=openai" in str(refused.value)
+    scoring = RewardRequest(objective=OTHER, trajectory=[], observation=start.text, url=start.url)
+    with pytest.raises(LLMError, match="scripted reward answers only the example task"):
+        run(reward.score(scoring))
+    with pytest.raises(LLMError, match="scripted world model answers only the example task"):
+        run(world_model.predict(WorldModelRequest(
+            objective=OTHER, observation=start.text, url=start.url, action="click [2631]"
+        )))  # fmt: skip
+
+
+def test_a_page_of_another_site_is_refused_by_the_scripted_world_model(roles) -> None:
+    _, world_model, _ = roles
+    page = "Tab 0 (current): Dashboard\n\n[1] RootWebArea 'Dashboard' focused: True\n\t[2] link 'Sales'"
+    request = WorldModelRequest(observation=page, url="http://localhost:7780/admin", action="click [2]")
+    with pytest.raises(LLMError, match=r"knows only http://market\.websynth\.test"):
+        run(world_model.predict(request))
