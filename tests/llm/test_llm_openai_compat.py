@@ -221,14 +221,17 @@ def test_serve_runs_a_real_uvicorn_process_from_settings(tmp_path) -> None:
     try:
         url = f"http://127.0.0.1:{port}"
         deadline = time.monotonic() + 30
-        while True:
+        while True:  # the server listens first and loads the model in the background
             try:
-                health = httpx.get(f"{url}/healthz", timeout=1).json()
-                break
+                answer = httpx.get(f"{url}/healthz", timeout=1)
+                if answer.status_code == 200:
+                    health = answer.json()
+                    break
             except httpx.TransportError:
-                assert process.poll() is None, "the server process exited"
-                assert time.monotonic() < deadline, "the server did not start"
-                time.sleep(0.1)
+                pass
+            assert process.poll() is None, "the server process exited"
+            assert time.monotonic() < deadline, "the server did not become ready"
+            time.sleep(0.1)
         sdk = openai.OpenAI(base_url=f"{url}/v1", api_key="EMPTY", max_retries=0)
         response = sdk.chat.completions.create(
             model="demo", messages=[{"role": "user", "content": "hi"}], n=2
