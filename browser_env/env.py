@@ -14,16 +14,18 @@ then (``DOM.getContentQuads``), as the issue asks. Any failure of an action come
 from __future__ import annotations
 
 import contextlib
+import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from playwright.sync_api import Browser, BrowserContext, CDPSession, Page, Request, Route
+from playwright.sync_api import Browser, BrowserContext, CDPSession, Page, Request, Response, Route
 from playwright.sync_api import Error as PlaywrightError
 
 from browser_env.allowlist import Allowlist
 from browser_env.axtree import NodeInfo, render_observation
+from browser_env.guard import REFUSED_HEADER, OnRefused, RefusingProxy
 from common.actions import Action, ActionParseError, ActionType, parse_action
 from common.observation import Observation, parse_observation
 
@@ -50,6 +52,8 @@ _PAGE_SIGNALS_SCRIPT = """(() => {
 })();"""
 # Read and clear: a navigation that was refused (answered 204) leaves the document in place, and
 # its beforeunload flag must not make the next action wait for a navigation again.
+# A navigation answered with one of these statuses commits no document (the page stays).
+_NO_DOCUMENT_STATUSES = frozenset({204, 205})
 _READ_PAGE_SIGNALS = """() => new Promise(resolve => setTimeout(() => {
   const signals = [window.__websynthLeaving === true, window.__websynthPopups || 0];
   window.__websynthLeaving = false;
@@ -101,11 +105,12 @@ class Snapshot:
 
 @dataclass(frozen=True)
 class RefusedRequest:
-    """A request the allowlist stopped."""
+    """A request the allowlist stopped, by the request routing or, below it, by the refusing proxy."""
 
     url: str
     reason: str
-    navigation: bool  # a main-frame navigation rather than a sub-resource
+    navigation: bool  # a main-frame navigation rather than a sub-resource, a WebSocket, ...
+    redirected_from: str | None = None  # the hop before, when a redirect led here
 
 
 @dataclass(frozen=True)
@@ -137,11 +142,12 @@ class BrowserEnv:
         self.config = config or EnvConfig()
         self.allowlist = Allowlist.of(self.config.allowed_hosts)
         self.refused: list[RefusedRequest] = []  # every refusal since the last reset
+        self._refused_lock = threading.Lock()  # the refusing proxy records from its own threads
+        self._proxy: RefusingProxy | None = None
         self._context: BrowserContext | None = None
         self._page: Page | None = None
         self._cdp: dict[Page, CDPSession] = {}
         self._last: Snapshot | None = None
-        self._refused_navigations: set[Request] = set()
 
     # ------------------------------------------------------------------ lifecycle
     def reset(self, url: str | None = None, *, storage_state: str | Path | dict | None = None) -> Snapshot:
@@ -153,33 +159,44 @@ class BrowserEnv:
         """
         self.close()
         self.refused = []
-        self._refused_navigations = set()
+        self._proxy = RefusingProxy(self.allowlist, self._recorder(self.refused)).start()
         context = self.browser.new_context(
             viewport={"width": self.config.viewport_width, "height": self.config.viewport_height},
             device_scale_factor=1,
             service_workers="block",  # so the route below sees every request
             accept_downloads=False,
             storage_state=str(storage_state) if isinstance(storage_state, Path) else storage_state,
+            proxy=self._proxy.playwright_proxy(),  # what the route cannot see: redirects, workers
         )
         context.set_default_timeout(self.config.action_timeout_ms)
         context.set_default_navigation_timeout(self.config.navigation_timeout_ms)
         context.add_init_script(_PAGE_SIGNALS_SCRIPT)
         context.route("**/*", self._guard)
+        context.on("response", self._on_response)
         self._context = context
         self._page = context.new_page()
         if url is not None:
             reason = self.allowlist.reason_refused(url)
             if reason is not None:
-                self.refused.append(RefusedRequest(url, reason, navigation=True))
+                self._record(RefusedRequest(url, reason, navigation=True))
                 raise ValueError(f"start url {url} refused: {reason}")
-            self._page.goto(url)
+            already = len(self.refused)
+            try:
+                self._page.goto(url)
+            except PlaywrightError:
+                if _first_navigation(self.refused[already:]) is None:
+                    raise  # a real failure (the site is down), not a refused redirect hop
+            if (refused := _first_navigation(self.refused[already:])) is not None:
+                raise ValueError(f"start url {url}: navigation to {_describe(refused)}")
         return self.observe()
 
     def close(self) -> None:
         if self._context is not None:
             with contextlib.suppress(PlaywrightError):
                 self._context.close()
-        self._context, self._page, self._last = None, None, None
+        if self._proxy is not None:
+            self._proxy.stop()
+        self._context, self._page, self._last, self._proxy = None, None, None, None
         self._cdp = {}
 
     @property
@@ -240,9 +257,9 @@ class BrowserEnv:
         except PlaywrightError as exc:
             error = f"{parsed.type.value if parsed else 'action'} failed: {_first_line(exc)}"
         new_refusals = tuple(self.refused[n_refused:])
-        if error is None and any(r.navigation for r in new_refusals):
-            refused = next(r for r in new_refusals if r.navigation)
-            error = f"navigation to {refused.url} refused: {refused.reason}"
+        if (refused := _first_navigation(new_refusals)) is not None:
+            # A refused redirect hop ends goto with net::ERR_ABORTED: the refusal is the reason.
+            error = f"navigation to {_describe(refused)}"
         snapshot = self._observe_after_action()
         return StepResult(
             action=parsed,
@@ -289,7 +306,7 @@ class BrowserEnv:
             url = action.text or ""
             reason = self.allowlist.reason_refused(url)
             if reason is not None:
-                self.refused.append(RefusedRequest(url, reason, navigation=True))
+                self._record(RefusedRequest(url, reason, navigation=True))
                 raise ActionError(f"navigation to {url} refused: {reason}")
             page.goto(url)
         elif kind is ActionType.GO_BACK:
@@ -345,8 +362,8 @@ class BrowserEnv:
         half-built one, or a tab list without the new tab.
         """
         page = self.page
-        requested: list[Request] = []
-        failed: list[Request] = []
+        requested: list[Request] = []  # the main frame's navigation requests, each redirect hop too
+        ended: list[Request] = []  # those that failed or were answered without a document
         committed: list[bool] = []
         popups: list[Page] = []
 
@@ -356,7 +373,11 @@ class BrowserEnv:
 
         def on_failed(req: Request) -> None:
             if req in requested:
-                failed.append(req)
+                ended.append(req)
+
+        def on_response(response: Response) -> None:
+            if response.status in _NO_DOCUMENT_STATUSES and response.request in requested:
+                ended.append(response.request)  # a refusal (ours) or the site's own 204
 
         def on_navigated(frame: object) -> None:
             if frame == page.main_frame:
@@ -365,6 +386,7 @@ class BrowserEnv:
         listeners: list[tuple[str, Callable[..., None]]] = [
             ("request", on_request),
             ("requestfailed", on_failed),
+            ("response", on_response),
             ("framenavigated", on_navigated),
             ("popup", popups.append),
         ]
@@ -377,7 +399,7 @@ class BrowserEnv:
             except PlaywrightError:
                 leaving, opened = True, 0  # the document went away under us: a navigation committed
             if leaving or requested or committed:
-                self._wait_for_commit(page, requested, failed, committed)
+                self._wait_for_commit(page, requested, ended, committed)
             self._wait_for_popups(page, popups, int(opened))
         except PlaywrightError:
             if not page.is_closed():
@@ -388,13 +410,13 @@ class BrowserEnv:
                 page.remove_listener(event, listener)
 
     def _wait_for_commit(
-        self, page: Page, requested: list[Request], failed: list[Request], committed: list[bool]
+        self, page: Page, requested: list[Request], ended: list[Request], committed: list[bool]
     ) -> None:
         waited_from = time.monotonic()
         deadline = waited_from + self.config.navigation_timeout_ms / 1000
         while not committed and time.monotonic() < deadline:
-            if requested and (requested[-1] in failed or requested[-1] in self._refused_navigations):
-                return  # the navigation failed or was refused: the page stays as it was
+            if requested and requested[-1] in ended:
+                return  # the navigation failed, was refused, or had no document: the page stays
             if not requested and time.monotonic() - waited_from > _NO_REQUEST_GRACE_S:
                 return  # beforeunload fired but no request followed: the page cancelled it
             page.wait_for_timeout(10)
@@ -420,6 +442,8 @@ class BrowserEnv:
     def _guard(self, route: Route, request: Request) -> None:
         """Let allowed requests through; refuse and record the rest.
 
+        This sees the first request of each fetch and navigation (Playwright follows redirects
+        itself, unrouted); :mod:`browser_env.guard`'s proxy refuses whatever this cannot see.
         A refused sub-resource is aborted. A refused main-frame navigation is answered with an
         empty ``204 No Content``, which browsers treat as "stay on the current page": aborting it
         instead would replace the page with Chromium's error page.
@@ -428,13 +452,57 @@ class BrowserEnv:
         if reason is None:
             route.continue_()
             return
-        is_nav = request.is_navigation_request() and request.frame.parent_frame is None
-        self.refused.append(RefusedRequest(request.url, reason, navigation=is_nav))
+        is_nav = _is_main_navigation(request)
+        self._record(RefusedRequest(request.url, reason, navigation=is_nav))
         if is_nav:
-            self._refused_navigations.add(request)
             route.fulfill(status=204, body="")
         else:
             route.abort("blockedbyclient")
+
+    def _record(self, refusal: RefusedRequest, into: list[RefusedRequest] | None = None) -> int:
+        """Append a refusal (to this context's list unless told) and return its index there."""
+        records = self.refused if into is None else into
+        with self._refused_lock:
+            records.append(refusal)
+            return len(records) - 1
+
+    def _recorder(self, records: list[RefusedRequest]) -> OnRefused:
+        """What the proxy calls from its threads; bound to this context's list, so a late call from a
+        closed context's proxy cannot land in the next context's count."""
+        return lambda url, reason: self._record(RefusedRequest(url, reason, navigation=False), records)
+
+    def _on_response(self, response: Response) -> None:
+        """The proxy's 204 names its record: mark it a navigation when it answered the main frame's."""
+        marker = response.headers.get(REFUSED_HEADER)
+        if marker is None or not marker.isdigit():
+            return
+        index, records = int(marker), self.refused
+        # A site could send the header itself: trust it only for the URL the proxy recorded.
+        if index >= len(records) or records[index].url != response.url:
+            return
+        request = response.request
+        hop = request.redirected_from
+        records[index] = replace(
+            records[index],
+            navigation=_is_main_navigation(request),
+            redirected_from=hop.url if hop is not None else None,
+        )
+
+
+def _is_main_navigation(request: Request) -> bool:
+    try:
+        return request.is_navigation_request() and request.frame.parent_frame is None
+    except PlaywrightError:  # a worker's request has no frame
+        return False
+
+
+def _first_navigation(refusals: list[RefusedRequest] | tuple[RefusedRequest, ...]) -> RefusedRequest | None:
+    return next((r for r in refusals if r.navigation), None)
+
+
+def _describe(refused: RefusedRequest) -> str:
+    via = f" (redirected from {refused.redirected_from})" if refused.redirected_from else ""
+    return f"{refused.url}{via} refused: {refused.reason}"
 
 
 def _playwright_keys(key_comb: str) -> str:

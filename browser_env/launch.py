@@ -18,7 +18,10 @@ from playwright.sync_api import Browser, Playwright, sync_playwright
 DEFAULT_CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ENV = "WEBSYNTH_CHROMIUM"
 # ../shared/reference/serving-and-jobs-stack.md section 6, plus --no-sandbox (we run as root) and
-# --disable-dev-shm-usage (containers give /dev/shm 64 MB by default).
+# --disable-dev-shm-usage (containers give /dev/shm 64 MB by default). Autofill asks Google's server
+# about every form a page shows, through the context's network, where the allowlist's proxy refuses
+# (and counts) it; a data: server URL keeps the form queries inside the browser. (Disabling the
+# feature would need a second --disable-features, which replaces Playwright's own list.)
 CHROMIUM_ARGS = (
     "--no-sandbox",
     "--disable-gpu",
@@ -28,6 +31,7 @@ CHROMIUM_ARGS = (
     "--disable-component-update",
     "--disable-sync",
     "--disable-dev-shm-usage",
+    "--autofill-server-url=data:,",
 )
 
 
