@@ -1,4 +1,5 @@
-# The WebSynthesis stack. Copy .env.example to .env first: every setting below comes from it.
+# The WebSynthesis stack. Copy .env.example to .env and generate its secrets first (the command is
+# at the top of .env.example): compose refuses to start while a password or the API token is empty.
 #
 #   docker compose --profile gpu up -d --scale worker=8   vLLM on the GPU serves the three roles
 #   docker compose --profile cpu up -d                    a local OpenAI-compatible server on CPU
@@ -8,13 +9,69 @@
 # The roles reach whichever model server runs as http://llm:8000/v1 (both carry the alias
 # `llm`). A model service only turns healthy once its model answers (LLM_READY_URL), and the
 # worker waits for all three, so no job starts while vLLM is still loading weights.
+#
+# No container reads .env whole (no env_file): each gets the settings below, which hold no secret,
+# and only the secrets it uses, each named in its own `environment:`. The search API is published
+# on SEARCH_BIND (127.0.0.1 unless .env says otherwise) and always requires its token.
+
+# Every WEBSYNTH_* setting of .env.example that is not a secret, for every app container. A value
+# left out (a bare name) is taken from .env, or stays unset (the setting's default) when .env lacks it.
+x-settings: &settings
+  WEBSYNTH_LOG_LEVEL:
+  WEBSYNTH_OUTPUT_DIR:
+  WEBSYNTH_SEARCH__HOST:
+  WEBSYNTH_SEARCH__PORT:
+  WEBSYNTH_SEARCH__QUEUE:
+  WEBSYNTH_SEARCH__ITERATIONS:
+  WEBSYNTH_SEARCH__MAX_DEPTH:
+  WEBSYNTH_SEARCH__WALL_TIME_S:
+  WEBSYNTH_SEARCH__MAX_TOKENS:
+  WEBSYNTH_SEARCH__EXPLORATION:
+  WEBSYNTH_SEARCH__VALUE_THRESHOLD:
+  WEBSYNTH_SEARCH__TRAJECTORY_THRESHOLD:
+  WEBSYNTH_SEARCH__CACHE_SCOPE:
+  WEBSYNTH_SEARCH__CACHE_TTL_S:
+  WEBSYNTH_POLICY__HOST:
+  WEBSYNTH_POLICY__PORT:
+  WEBSYNTH_POLICY__URL:
+  WEBSYNTH_POLICY__LLM__BACKEND:
+  WEBSYNTH_POLICY__LLM__BASE_URL:
+  WEBSYNTH_POLICY__LLM__MODEL:
+  WEBSYNTH_POLICY__LLM__TEMPERATURE:
+  WEBSYNTH_POLICY__LLM__MAX_TOKENS:
+  WEBSYNTH_POLICY__K:
+  WEBSYNTH_WORLD_MODEL__HOST:
+  WEBSYNTH_WORLD_MODEL__PORT:
+  WEBSYNTH_WORLD_MODEL__URL:
+  WEBSYNTH_WORLD_MODEL__LLM__BACKEND:
+  WEBSYNTH_WORLD_MODEL__LLM__BASE_URL:
+  WEBSYNTH_WORLD_MODEL__LLM__MODEL:
+  WEBSYNTH_WORLD_MODEL__LLM__TEMPERATURE:
+  WEBSYNTH_WORLD_MODEL__LLM__MAX_TOKENS:
+  WEBSYNTH_REWARD__HOST:
+  WEBSYNTH_REWARD__PORT:
+  WEBSYNTH_REWARD__URL:
+  WEBSYNTH_REWARD__LLM__BACKEND:
+  WEBSYNTH_REWARD__LLM__BASE_URL:
+  WEBSYNTH_REWARD__LLM__MODEL:
+  WEBSYNTH_REWARD__LLM__TEMPERATURE:
+  WEBSYNTH_REWARD__LLM__MAX_TOKENS:
+
+# The URLs that carry a password, built here from .env's parts; only the containers that connect
+# get them. The passwords go into URLs: letters and digits only (the generated ones are hex).
+x-database-url: &database-url >-
+  postgresql+psycopg://${POSTGRES_USER:-websynth}:${POSTGRES_PASSWORD:?set POSTGRES_PASSWORD in .env (the command at the top of .env.example generates it)}@postgres:5432/${POSTGRES_DB:-websynth}
+x-broker-url: &broker-url >-
+  amqp://${RABBITMQ_DEFAULT_USER:-websynth}:${RABBITMQ_DEFAULT_PASS:?set RABBITMQ_DEFAULT_PASS in .env (the command at the top of .env.example generates it)}@rabbitmq:5672//
+x-redis-url: &redis-url >-
+  redis://:${REDIS_PASSWORD:?set REDIS_PASSWORD in .env (the command at the top of .env.example generates it)}@redis:6379/0
 
 x-app: &app
   image: ${APP_IMAGE:-websynthesis:latest}
   build:
     context: .
     target: app
-  env_file: .env
+  environment: *settings
   restart: unless-stopped
   volumes:
     - websynth-out:/data/out
@@ -30,7 +87,10 @@ x-model-service: &model-service
 services:
   postgres:
     image: ${POSTGRES_IMAGE:-postgres:16-alpine}
-    env_file: .env
+    environment:
+      POSTGRES_USER: ${POSTGRES_USER:-websynth}
+      POSTGRES_PASSWORD: ${POSTGRES_PASSWORD:?set POSTGRES_PASSWORD in .env (the command at the top of .env.example generates it)}
+      POSTGRES_DB: ${POSTGRES_DB:-websynth}
     restart: unless-stopped
     volumes:
       - pgdata:/var/lib/postgresql/data
@@ -44,7 +104,16 @@ services:
   redis:
     image: ${REDIS_IMAGE:-redis:7-alpine}
     # the page cache and Celery's results: evict only keys that carry a TTL, never Celery's own
-    command: ["redis-server", "--appendonly", "yes", "--maxmemory-policy", "volatile-lru"]
+    command:
+      - redis-server
+      - --requirepass
+      - ${REDIS_PASSWORD:?set REDIS_PASSWORD in .env (the command at the top of .env.example generates it)}
+      - --appendonly
+      - "yes"
+      - --maxmemory-policy
+      - volatile-lru
+    environment:
+      REDISCLI_AUTH: ${REDIS_PASSWORD}  # the healthcheck's redis-cli reads the password from here
     restart: unless-stopped
     volumes:
       - redisdata:/data
@@ -58,7 +127,10 @@ services:
   # the Celery broker: a dead worker's unacked job comes back as soon as its connection drops
   rabbitmq:
     image: ${RABBITMQ_IMAGE:-rabbitmq:3.13-management-alpine}
-    env_file: .env
+    environment:
+      RABBITMQ_DEFAULT_USER: ${RABBITMQ_DEFAULT_USER:-websynth}
+      RABBITMQ_DEFAULT_PASS: ${RABBITMQ_DEFAULT_PASS:?set RABBITMQ_DEFAULT_PASS in .env (the command at the top of .env.example generates it)}
+      RABBITMQ_SERVER_ADDITIONAL_ERL_ARGS: ${RABBITMQ_SERVER_ADDITIONAL_ERL_ARGS:-}
     restart: unless-stopped
     volumes:
       - rabbitmqdata:/var/lib/rabbitmq
@@ -73,6 +145,9 @@ services:
   migrate:
     <<: *app
     command: ["websynth", "db", "upgrade"]
+    environment:
+      <<: *settings
+      WEBSYNTH_DATABASE_URL: *database-url
     restart: "no"
     depends_on:
       postgres:
@@ -81,8 +156,15 @@ services:
   search:
     <<: *app
     command: ["websynth", "serve", "search"]
+    environment:
+      <<: *settings
+      WEBSYNTH_DATABASE_URL: *database-url
+      WEBSYNTH_BROKER_URL: *broker-url
+      WEBSYNTH_REDIS_URL: *redis-url
+      WEBSYNTH_SEARCH__AUTH_TOKEN: ${WEBSYNTH_SEARCH__AUTH_TOKEN:?set WEBSYNTH_SEARCH__AUTH_TOKEN in .env (the command at the top of .env.example generates it)}
+    # on the host's loopback unless SEARCH_BIND says otherwise (0.0.0.0: every interface)
     ports:
-      - "${SEARCH_HOST_PORT:-8100}:8100"
+      - "${SEARCH_BIND:-127.0.0.1}:${SEARCH_HOST_PORT:-8100}:8100"
     depends_on:
       migrate:
         condition: service_completed_successfully
@@ -104,6 +186,15 @@ services:
     <<: *app
     # each worker runs this many jobs at once (prefork processes); scale out with --scale worker=N
     command: ["websynth", "worker", "--concurrency", "${WORKER_CONCURRENCY:-1}"]
+    environment:
+      <<: *settings
+      WEBSYNTH_DATABASE_URL: *database-url
+      WEBSYNTH_BROKER_URL: *broker-url
+      WEBSYNTH_REDIS_URL: *redis-url
+      # the worker calls the model services: their tokens, when they have one
+      WEBSYNTH_POLICY__AUTH_TOKEN:
+      WEBSYNTH_WORLD_MODEL__AUTH_TOKEN:
+      WEBSYNTH_REWARD__AUTH_TOKEN:
     stop_signal: SIGTERM
     stop_grace_period: 120s
     depends_on:
@@ -126,6 +217,9 @@ services:
     <<: *model-service
     command: ["websynth", "serve", "policy"]
     environment:
+      <<: *settings
+      WEBSYNTH_POLICY__AUTH_TOKEN:
+      WEBSYNTH_POLICY__LLM__API_KEY:
       SERVICE_PORT: "8101"
       LLM_READY_URL: ${POLICY_LLM_READY_URL-http://llm:8000/v1/models}
     healthcheck: &model-healthcheck
@@ -148,6 +242,9 @@ services:
     <<: *model-service
     command: ["websynth", "serve", "world-model"]
     environment:
+      <<: *settings
+      WEBSYNTH_WORLD_MODEL__AUTH_TOKEN:
+      WEBSYNTH_WORLD_MODEL__LLM__API_KEY:
       SERVICE_PORT: "8102"
       LLM_READY_URL: ${WORLD_MODEL_LLM_READY_URL-http://llm:8000/v1/models}
     healthcheck: *model-healthcheck
@@ -156,6 +253,9 @@ services:
     <<: *model-service
     command: ["websynth", "serve", "reward"]
     environment:
+      <<: *settings
+      WEBSYNTH_REWARD__AUTH_TOKEN:
+      WEBSYNTH_REWARD__LLM__API_KEY:
       SERVICE_PORT: "8103"
       LLM_READY_URL: ${REWARD_LLM_READY_URL-http://llm:8000/v1/models}
     healthcheck: *model-healthcheck

@@ -50,9 +50,12 @@ _REQUEST_LINE = re.compile(rb"[A-Z]{1,12} \S+ HTTP/1\.[01]\r\n")
 class RefusingProxy:
     """A SOCKS5 server on loopback that answers, and records, every connection sent to it."""
 
-    def __init__(self, allowlist: Allowlist, on_refused: OnRefused) -> None:
+    def __init__(
+        self, allowlist: Allowlist, on_refused: OnRefused, idle_timeout_s: float = _IDLE_TIMEOUT_S
+    ) -> None:
         self.allowlist = allowlist
         self.on_refused = on_refused
+        self.idle_timeout_s = idle_timeout_s
         self._server = _Server(("127.0.0.1", 0), _Handler)
         self._server.proxy = self
         self._thread: threading.Thread | None = None
@@ -103,7 +106,7 @@ class RefusingProxy:
         with self._lock:
             self._open.add(conn)
         try:
-            conn.settimeout(_IDLE_TIMEOUT_S)
+            conn.settimeout(self.idle_timeout_s)
             target = _socks_connect(conn)
             if target is None:
                 return

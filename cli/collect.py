@@ -115,10 +115,13 @@ def collect_command(
         except ChromiumNotFoundError as exc:
             console.print(f"[red]error:[/red] {exc}")
             raise typer.Exit(1) from None
-        env = BrowserEnv(
-            running.browser,
-            EnvConfig(allowed_hosts=(*hosts_of(config.start_urls), *allow_host), screenshots=screenshots),
-        )
+        try:
+            env = BrowserEnv(
+                running.browser,
+                EnvConfig(allowed_hosts=(*hosts_of(config.start_urls), *allow_host), screenshots=screenshots),
+            )
+        except ValueError as exc:
+            raise typer.BadParameter(str(exc), param_hint="--allow-host") from None
         stack.callback(env.close)
         progress = stack.enter_context(
             Progress(
@@ -126,17 +129,25 @@ def collect_command(
                 BarColumn(),
                 MofNCompleteColumn(),
                 TextColumn("stored {task.fields[stored]} · seen again {task.fields[dup]}"),
-                TextColumn("· failed {task.fields[failed]}"),
+                TextColumn("· failed {task.fields[failed]} · refused {task.fields[refused]}"),
                 TimeElapsedColumn(),
                 console=console,
             )
         )
-        bar = progress.add_task("collect", total=episodes * steps, episode=1, stored=0, dup=0, failed=0)
+        bar = progress.add_task(
+            "collect", total=episodes * steps, episode=1, stored=0, dup=0, failed=0, refused=0
+        )
 
         def on_step(event: StepEvent) -> None:
             s = event.stats
             progress.update(
-                bar, advance=1, episode=event.episode + 1, stored=s.stored, dup=s.duplicates, failed=s.failed
+                bar,
+                advance=1,
+                episode=event.episode + 1,
+                stored=s.stored,
+                dup=s.duplicates,
+                failed=s.failed,
+                refused=s.refused,
             )
 
         try:
@@ -147,11 +158,18 @@ def collect_command(
             hint = " (is the site up, and reachable from this machine?)" if "net::ERR_" in reason else ""
             console.print(f"[red]error:[/red] collection failed: {reason}{hint}")
             raise typer.Exit(1) from None
+        except ValueError as exc:  # a start URL that redirects off the allowlist
+            progress.stop()
+            console.print(f"[red]error:[/red] collection failed: {exc} (allow the host with --allow-host)")
+            raise typer.Exit(1) from None
         progress.stop()
         console.print(
             f"run {run_id}: {stats.steps} steps, {stats.stored} new transitions, "
             f"{stats.duplicates} seen again, {stats.failed} failed actions, {stats.refused} refused requests"
         )
+        if stats.refused_hosts:
+            hosts = ", ".join(f"{host} ({n})" for host, n in sorted(stats.refused_hosts.items()))
+            console.print(f"refused (not in the allowlist; --allow-host admits one): {hosts}")
         if export is not None:
             count = store.export_jsonl(export, run_id)
             console.print(f"wrote {count} transitions to {export}")

@@ -13,7 +13,8 @@ import random
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 
-from browser_env.env import BrowserEnv, Snapshot, StepResult
+from browser_env.allowlist import hosts_of
+from browser_env.env import BrowserEnv, RefusedRequest, Snapshot, StepResult
 from collection.explore import ActionWeights, choose_action
 from collection.records import TransitionRecord, content_hash
 from collection.store import TransitionStore
@@ -53,10 +54,16 @@ class CollectStats:
     stored: int = 0  # new transitions written
     duplicates: int = 0  # transitions already stored: their seen_count went up
     failed: int = 0  # actions that could not run (not stored)
-    refused: int = 0  # requests the allowlist refused
+    refused: int = 0  # requests and connections the allowlist refused (loading a start page too)
+    refused_hosts: dict[str, int] = field(default_factory=dict)  # host:port -> refusals
 
-    def as_dict(self) -> dict[str, int]:
+    def as_dict(self) -> dict[str, object]:
         return asdict(self)
+
+    def add_refusals(self, refusals: list[RefusedRequest]) -> None:
+        for refused in refusals:
+            host = next(iter(hosts_of([refused.url])), refused.url)
+            self.refused_hosts[host] = self.refused_hosts.get(host, 0) + 1
 
 
 @dataclass(frozen=True)
@@ -108,6 +115,27 @@ def _episode(
     stats: CollectStats,
     on_step: Callable[[StepEvent], None] | None,
 ) -> None:
+    # The environment's list of refusals since its reset is what is counted, not each step's share:
+    # it also holds what was refused while the start page loaded (or the start URL itself, when it
+    # redirects off the allowlist) and what the refusing proxy recorded between two steps.
+    refused_before = stats.refused
+    try:
+        _steps(env, store, config, run_id, episode, stats, on_step, refused_before)
+    finally:
+        stats.refused = refused_before + len(env.refused)
+        stats.add_refusals(env.refused)
+
+
+def _steps(
+    env: BrowserEnv,
+    store: TransitionStore,
+    config: CollectConfig,
+    run_id: str,
+    episode: int,
+    stats: CollectStats,
+    on_step: Callable[[StepEvent], None] | None,
+    refused_before: int,
+) -> None:
     rng = random.Random(f"{config.seed}:{episode}")
     start_url = rng.choice(config.start_urls)
     before = env.reset(start_url)  # with screenshots when the environment is set to take them
@@ -118,7 +146,7 @@ def _episode(
         )
         result = env.step(action)
         stats.steps += 1
-        stats.refused += len(result.refused)
+        stats.refused = refused_before + len(env.refused)
         after = result.snapshot
         new: bool | None = None
         if not result.ok:

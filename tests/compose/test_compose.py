@@ -1,8 +1,10 @@
 """docker-compose.yml, read by a real compose parser (Debian's docker-compose ``config``).
 
 ``config`` validates the file against the compose schema, interpolates ``.env`` and resolves
-profiles, anchors and ``env_file``; the assertions then check what a stack that runs for days
-needs: healthchecks on everything the search waits for, a scalable worker, the GPU reservation.
+profiles and anchors; the assertions then check what a stack that runs for days needs:
+healthchecks on everything the search waits for, a scalable worker, the GPU reservation; and what
+it must not do: start with an empty password, hand a secret to a container that does not use it,
+or publish the API beyond the host's loopback unless told to.
 """
 
 from __future__ import annotations
@@ -16,13 +18,29 @@ from pathlib import Path
 import pytest
 import typer.main
 import yaml
+from fastapi.testclient import TestClient
 
 from cli.main import app
 from common.settings import Settings
+from services.search.api import create_app
 
 ROOT = Path(__file__).resolve().parents[2]
 APP_SERVICES = ("migrate", "search", "worker", "policy", "world-model", "reward", "local-llm")
 MODEL_SERVICES = ("policy", "world-model", "reward")
+# the secrets the documented set-up command generates, and who may hold each
+GENERATED = {
+    "POSTGRES_PASSWORD": {"postgres", "migrate", "search", "worker"},
+    "RABBITMQ_DEFAULT_PASS": {"rabbitmq", "search", "worker"},
+    "REDIS_PASSWORD": {"redis", "search", "worker"},
+    "WEBSYNTH_SEARCH__AUTH_TOKEN": {"search"},
+}
+# optional secrets (commented out in .env.example): a model service's token and API key
+OPTIONAL = {
+    f"WEBSYNTH_{section}__{name}": {role, "worker"} if name == "AUTH_TOKEN" else {role}
+    for role, section in zip(MODEL_SERVICES, ("POLICY", "WORLD_MODEL", "REWARD"), strict=True)
+    for name in ("AUTH_TOKEN", "LLM__API_KEY")
+}
+SECRET_NAME = re.compile(r"PASSWORD|_PASS$|TOKEN$|API_KEY$|SECRET")
 
 
 def compose_binary() -> str:
@@ -53,11 +71,31 @@ def run_config(project: Path, *args: str) -> subprocess.CompletedProcess[str]:
     )
 
 
+def setup_command() -> str:
+    """The set-up command at the top of .env.example, as a user would paste it."""
+    lines = (ROOT / ".env.example").read_text().splitlines()
+    start = lines.index("#   cp .env.example .env")
+    block = []
+    for line in lines[start:]:
+        if not line.startswith("#  "):
+            break
+        block.append(line[4:])
+    return "\n".join(block)
+
+
+def read_env(path: Path) -> dict[str, str]:
+    return dict(re.findall(r"^([A-Z][A-Z0-9_]*)=(.*)$", path.read_text(), re.MULTILINE))
+
+
 @pytest.fixture()
 def project(tmp_path: Path) -> Path:
-    """The compose file with .env.example as its .env, as a user sets it up."""
+    """The compose file and .env set up as .env.example tells a user to (secrets generated)."""
     shutil.copy(ROOT / "docker-compose.yml", tmp_path / "docker-compose.yml")
-    shutil.copy(ROOT / ".env.example", tmp_path / ".env")
+    shutil.copy(ROOT / ".env.example", tmp_path / ".env.example")
+    done = subprocess.run(
+        ["bash", "-c", setup_command()], cwd=tmp_path, capture_output=True, text=True, timeout=60, check=False
+    )
+    assert done.returncode == 0, done.stderr
     return tmp_path
 
 
@@ -143,12 +181,114 @@ def test_both_model_servers_answer_as_llm_which_the_roles_call(resolved: dict) -
         assert env[f"WEBSYNTH_{section}__PORT"] == env["SERVICE_PORT"]
 
 
-def test_every_setting_comes_from_the_env_file(raw: dict, resolved: dict) -> None:
-    for name in APP_SERVICES:
-        assert raw["services"][name].get("env_file", raw["x-app"]["env_file"]) == ".env"
-        assert resolved["services"][name]["environment"]["WEBSYNTH_DATABASE_URL"].startswith(
-            "postgresql+psycopg://"
+def test_the_setup_command_generates_every_secret_once(project: Path) -> None:
+    env = read_env(project / ".env")
+    values = [env[name] for name in GENERATED]
+    assert all(re.fullmatch(r"[0-9a-f]{48}", v) for v in values), values
+    assert len(set(values)) == len(values)
+    assert not (project / ".env.bak").exists()
+
+
+@pytest.mark.parametrize("name", sorted(GENERATED))
+def test_compose_refuses_to_start_without_each_secret(project: Path, name: str) -> None:
+    """No default passwords: an empty one (as in .env.example) stops compose, naming it."""
+    env = (project / ".env").read_text()
+    (project / ".env").write_text(re.sub(rf"^{name}=.*$", f"{name}=", env, flags=re.MULTILINE))
+    done = run_config(project)
+    assert done.returncode != 0
+    assert f"set {name} in .env" in done.stderr
+
+
+def test_env_example_itself_holds_no_password_or_token() -> None:
+    env = read_env(ROOT / ".env.example")
+    assert {name: env[name] for name in env if SECRET_NAME.search(name) and env[name]} == {}
+    assert "change-me" not in (ROOT / ".env.example").read_text()
+
+
+def test_no_container_reads_the_env_file_whole(raw: dict) -> None:
+    for name, service in {**raw["services"], "x-app": raw["x-app"]}.items():
+        assert "env_file" not in service, f"{name} reads an env_file: every variable in it reaches it"
+
+
+def test_each_secret_reaches_only_the_containers_that_use_it(project: Path) -> None:
+    """Every secret, set to a value of its own, is searched for in each resolved service."""
+    with (project / ".env").open("a") as env:
+        for name in OPTIONAL:
+            env.write(f"{name}=secret-{name.lower().replace('_', '-')}\n")
+    done = run_config(project, "--profile", "gpu", "--profile", "cpu")
+    assert done.returncode == 0, done.stderr
+    services = yaml.safe_load(done.stdout)["services"]
+    values = read_env(project / ".env")
+    for name, allowed in {**GENERATED, **OPTIONAL}.items():
+        holders = {svc for svc, spec in services.items() if values[name] in yaml.safe_dump(spec)}
+        assert holders == allowed, f"{name} reaches {sorted(holders)}, not {sorted(allowed)}"
+
+
+def test_the_urls_with_passwords_are_built_for_the_containers_that_connect(
+    project: Path, resolved: dict
+) -> None:
+    env = read_env(project / ".env")
+    user, db = env["POSTGRES_USER"], env["POSTGRES_DB"]
+    for name in ("migrate", "search", "worker"):
+        environment = resolved["services"][name]["environment"]
+        assert environment["WEBSYNTH_DATABASE_URL"] == (
+            f"postgresql+psycopg://{user}:{env['POSTGRES_PASSWORD']}@postgres:5432/{db}"
         )
+    for name in ("search", "worker"):
+        environment = resolved["services"][name]["environment"]
+        assert environment["WEBSYNTH_BROKER_URL"] == (
+            f"amqp://{env['RABBITMQ_DEFAULT_USER']}:{env['RABBITMQ_DEFAULT_PASS']}@rabbitmq:5672//"
+        )
+        assert environment["WEBSYNTH_REDIS_URL"] == f"redis://:{env['REDIS_PASSWORD']}@redis:6379/0"
+    redis = resolved["services"]["redis"]
+    assert redis["command"][:3] == ["redis-server", "--requirepass", env["REDIS_PASSWORD"]]
+    assert redis["environment"]["REDISCLI_AUTH"] == env["REDIS_PASSWORD"]  # its healthcheck's redis-cli
+
+
+def test_only_the_search_api_is_published_and_on_loopback_unless_told(project: Path, resolved: dict) -> None:
+    published = {name: spec["ports"] for name, spec in resolved["services"].items() if spec.get("ports")}
+    assert list(published) == ["search"]
+    assert [str(p) for p in published["search"]] == ["127.0.0.1:8100:8100/tcp"]
+    with (project / ".env").open("a") as env:
+        env.write("SEARCH_BIND=0.0.0.0\n")
+    done = run_config(project)
+    assert done.returncode == 0, done.stderr
+    assert [str(p) for p in yaml.safe_load(done.stdout)["services"]["search"]["ports"]] == [
+        "0.0.0.0:8100:8100/tcp"
+    ]
+
+
+def test_what_env_example_says_an_empty_token_does_is_what_the_api_does(tmp_path: Path) -> None:
+    """.env.example: an empty token locks every /v1 route; a token left out means no auth."""
+    text = " ".join(line.lstrip("# ") for line in (ROOT / ".env.example").read_text().splitlines())
+    assert (
+        'an empty value is not "no auth", it is a token no request can match, so every /v1 route answers 401'
+        in text
+    )
+    (tmp_path / ".env").write_text("WEBSYNTH_SEARCH__AUTH_TOKEN=\n")
+    empty = Settings(_env_file=tmp_path / ".env", database_url="sqlite://")
+    assert empty.search.auth_token == ""
+    unset = Settings(_env_file=None, database_url="sqlite://")
+    assert unset.search.auth_token is None
+    for settings, locked in ((empty, True), (unset, False)):
+        with TestClient(create_app(settings)) as client:
+            for headers in ({}, {"Authorization": "Bearer "}, {"Authorization": "Bearer anything"}):
+                status = client.get("/v1/jobs", headers=headers).status_code
+                assert (status == 401) is locked, (settings.search.auth_token, headers, status)
+            assert client.get("/openapi.json").status_code == 200
+
+
+def test_every_setting_in_env_example_reaches_the_containers(raw: dict) -> None:
+    """A WEBSYNTH_* setting reaches a container only through x-settings (or as a named secret)."""
+    example = (ROOT / ".env.example").read_text()
+    settings = set(re.findall(r"^(WEBSYNTH_[A-Z0-9_]+)=", example, re.MULTILINE)) - set(GENERATED)
+    assert set(raw["x-settings"]) == settings
+    assert all(value is None for value in raw["x-settings"].values())  # taken from .env, never fixed here
+    assert not any(SECRET_NAME.search(name) for name in raw["x-settings"])
+    for name in APP_SERVICES:
+        assert raw["services"][name]["environment"] is raw["x-settings"] or all(
+            key in raw["services"][name]["environment"] for key in raw["x-settings"]
+        ), f"{name} lacks the shared settings"
     compose_text = (ROOT / "docker-compose.yml").read_text()
     example = (ROOT / ".env.example").read_text()
     documented = set(re.findall(r"^([A-Z][A-Z0-9_]*)=", example, re.MULTILINE))
@@ -167,13 +307,14 @@ def _field_exists(model: type, path: list[str]) -> bool:
 
 def test_every_websynth_variable_names_a_real_setting(project: Path) -> None:
     """Settings ignore unknown variables, so a misspelt one would silently do nothing."""
-    names = re.findall(r"^WEBSYNTH_([A-Z0-9_]+)=", (project / ".env").read_text(), re.MULTILINE)
+    text = (project / ".env").read_text()
+    names = re.findall(r"^(?:# )?WEBSYNTH_([A-Z0-9_]+)=", text, re.MULTILINE)  # the commented secrets too
+    assert len(names) > 40
     unknown = [n for n in names if not _field_exists(Settings, n.lower().split("__"))]
     assert unknown == []
     settings = Settings(_env_file=project / ".env")
     assert settings.policy.llm.backend == "openai"
     assert settings.world_model.client_url() == "http://world-model:8102"
-    assert settings.broker_url.startswith("amqp://")
 
 
 def test_every_command_the_stack_runs_is_a_websynth_command(resolved: dict) -> None:
