@@ -1,4 +1,8 @@
-"""Every real WebArena page parses and renders back byte for byte."""
+"""Every real WebArena page parses and renders back byte for byte.
+
+A parser that recognised nothing would render any text back unchanged too (every line kept as raw
+text), so each round trip here also checks the structure the text parsed into.
+"""
 
 from __future__ import annotations
 
@@ -20,7 +24,13 @@ def test_the_walk_covers_every_whole_page(whole_pages: list[Page]) -> None:
 
 def test_whole_pages_render_byte_for_byte(whole_pages: list[Page]) -> None:
     for page in whole_pages:
-        assert parse_observation(page.text).render() == page.text, page.label
+        obs = parse_observation(page.text)
+        assert obs.render() == page.text, page.label
+        # ...from elements: every tree line was recognised, and each element gives its line back
+        tree = page.text.partition("\n\n")[2].split("\n")
+        assert obs.lines == obs.elements and len(obs.elements) == len(tree), page.label
+        assert ["\t" * el.depth + el.line for el in obs.elements] == tree, page.label
+        assert all(el.id and el.role for el in obs.elements), page.label
 
 
 def test_whole_pages_parse_into_header_and_one_tree(whole_pages: list[Page]) -> None:
@@ -75,6 +85,14 @@ def test_wrapped_pages_cover_every_observation_file(wrapped_pages: dict[str, lis
     assert {name: len(pages) for name, pages in wrapped_pages.items()} == WRAPPED_FILES
 
 
+# observations/*.txt whose wrapper cut the page's last line short (test_lines_cut_short_...)
+CUT_SHORT = {
+    "webagents-step__create_project__example0.txt",
+    "webagents-step__find_customer_review__example0.txt",
+    "webagents-step__search_issues__example1.txt",
+}
+
+
 def test_wrapped_pages_render_unchanged(wrapped_pages: dict[str, list[str]]) -> None:
     for name, pages in wrapped_pages.items():
         for text in pages:
@@ -82,6 +100,13 @@ def test_wrapped_pages_render_unchanged(wrapped_pages: dict[str, list[str]]) -> 
             assert obs.render() == text, name
             assert obs.tabs == text.split("\n", 1)[0] and obs.tabs.startswith("Tab 0 (current): ")
             assert len(obs.lines) == len(text.split("\n")) - obs.separator.count("\n"), name
+            # every line is an element but the one a wrapper cut short, and is its own line again
+            raw = len(obs.lines) - len(obs.elements)
+            assert raw == (1 if name in CUT_SHORT else 0) and len(obs.elements) > 10, name
+            tree = text.split("\n")[-len(obs.lines) :]
+            assert ["\t" * el.depth + el.line for el in obs.elements] == [
+                line for line, item in zip(tree, obs.lines, strict=True) if isinstance(item, Element)
+            ], name
 
 
 def test_page_starting_below_the_root_is_a_partial_tree(wrapped_pages: dict[str, list[str]]) -> None:
@@ -113,17 +138,52 @@ def test_lines_cut_short_stay_as_raw_text(wrapped_pages: dict[str, list[str]]) -
                 assert raw == [], name
 
 
-def test_odd_text_round_trips() -> None:
-    samples = [
+# text -> (tabs, elements as (id, role, depth, parent id, properties), raw lines)
+ODD_TEXTS: dict[str, tuple[str, list[tuple[str, str, int, str | None, list[tuple[str, str]]]], list[str]]] = {
+    "": ("", [], []),
+    "\n": ("", [], ["", ""]),
+    "Tab 0 (current): Only a header": ("Tab 0 (current): Only a header", [], []),
+    "Tab 0 (current): x\n\n": ("Tab 0 (current): x", [], []),
+    "Tab 0: A | Tab 1 (current): B\n\n[1] RootWebArea 'B' focused: True\n": (
+        "Tab 0: A | Tab 1 (current): B",
+        [("1", "RootWebArea", 0, None, [("focused", "True")])],
+        [""],
+    ),
+    "[1] RootWebArea 'no header'\n\tsome wrapped text\n\t[2] link 'a'  \r": (
         "",
-        "\n",
-        "Tab 0 (current): Only a header",
-        "Tab 0 (current): x\n\n",
-        "Tab 0: A | Tab 1 (current): B\n\n[1] RootWebArea 'B' focused: True\n",
-        "[1] RootWebArea 'no header'\n\tsome wrapped text\n\t[2] link 'a'  \r",
-        "Tab {idx} | Tab {idx}\n\n[4] RootWebArea ''",
-        "\t\t[7] row ''\n\t\t\t[8] gridcell 'x' required: False\n[9] link 'back at depth 0'",
-        "[3] link 'bad props' nonsense here\n[3] link 'duplicate id'",
-    ]
-    for text in samples:
-        assert parse_observation(text).render() == text, repr(text)
+        [("1", "RootWebArea", 0, None, [])],
+        ["\tsome wrapped text", "\t[2] link 'a'  \r"],  # trailing "  \r" is no property
+    ),
+    "Tab {idx} | Tab {idx}\n\n[4] RootWebArea ''": (
+        "Tab {idx} | Tab {idx}",
+        [("4", "RootWebArea", 0, None, [])],
+        [],
+    ),
+    "\t\t[7] row ''\n\t\t\t[8] gridcell 'x' required: False\n[9] link 'back at depth 0'": (
+        "",
+        [
+            ("7", "row", 2, None, []),
+            ("8", "gridcell", 3, "7", [("required", "False")]),
+            ("9", "link", 0, None, []),
+        ],
+        [],
+    ),
+    "[3] link 'bad props' nonsense here\n[3] link 'duplicate id'": (
+        "",
+        [("3", "link", 0, None, [])],
+        ["[3] link 'bad props' nonsense here"],
+    ),
+}
+
+
+def test_odd_text_round_trips() -> None:
+    for text, (tabs, elements, raw) in ODD_TEXTS.items():
+        obs = parse_observation(text)
+        assert obs.render() == text, repr(text)
+        assert obs.tabs == tabs, repr(text)
+        parsed = [
+            (el.id, el.role, el.depth, el.parent.id if el.parent else None, list(el.properties))
+            for el in obs.elements
+        ]
+        assert parsed == elements, repr(text)
+        assert [x for x in obs.lines if isinstance(x, str)] == raw, repr(text)
