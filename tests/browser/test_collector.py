@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Iterator
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -92,6 +93,11 @@ def test_collector_stores_each_distinct_transition_once_and_counts_repeats(
         assert session.execute(select(func.count()).select_from(Transition)).scalar_one() == stats.stored
         total_seen = session.execute(select(func.sum(Transition.seen_count))).scalar_one()
         assert total_seen == 2 * (stats.stored + stats.duplicates)
+
+    # ...and another seed explores another way: its first episode takes other actions.
+    other: list[StepEvent] = []
+    collect(site_env, store, replace(config, episodes=1, seed=SEED + 1), on_step=other.append)
+    assert [e.action for e in other] != [e.action for e in events[:STEPS]]
 
 
 def test_export_writes_jsonl_that_reloads_to_the_stored_rows(

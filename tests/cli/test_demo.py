@@ -86,10 +86,12 @@ def test_the_summary_names_the_files_and_the_numbers(first_run) -> None:
     assert cache_hits > 0  # branches meet at the same URLs (two links lead to the reviews)
 
 
-def test_the_same_seed_gives_the_same_tree(first_run, tmp_path: Path) -> None:
+def test_the_same_seed_gives_the_same_tree_and_another_seed_another(first_run, tmp_path: Path) -> None:
     cwd, _ = first_run
     again = run_demo(tmp_path, "--out", "again")
     assert again.returncode == 0, again.stderr
+    other = run_demo(tmp_path, "--out", "other", "--seed", "1")
+    assert other.returncode == 0, other.stderr
 
     def shape(path: Path) -> list:
         def walk(n: dict) -> list:
@@ -97,7 +99,9 @@ def test_the_same_seed_gives_the_same_tree(first_run, tmp_path: Path) -> None:
 
         return walk(json.loads(path.read_text())["root"])
 
-    assert shape(tmp_path / "again" / "tree.json") == shape(cwd / "websynth-out" / "tree.json")
+    first = shape(cwd / "websynth-out" / "tree.json")
+    assert shape(tmp_path / "again" / "tree.json") == first
+    assert shape(tmp_path / "other" / "tree.json") != first  # the seed reaches the search
 
 
 def invoke(*args: str) -> tuple[int, str]:

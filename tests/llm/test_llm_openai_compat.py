@@ -52,12 +52,14 @@ def test_official_client_parses_a_chat_completion_with_n_and_structured_outputs(
     assert usage.total_tokens == usage.prompt_tokens + usage.completion_tokens
 
 
-def test_official_client_same_seed_same_choices(sdk, messages) -> None:
-    def sample() -> list[str]:
-        response = sdk.chat.completions.create(model="tiny", messages=messages, n=2, seed=13, max_tokens=8)
+def test_official_client_same_seed_same_choices_other_seed_other_choices(sdk, messages) -> None:
+    def sample(seed: int) -> list[str]:
+        response = sdk.chat.completions.create(model="tiny", messages=messages, n=2, seed=seed, max_tokens=8)
         return [c.message.content for c in response.choices]
 
-    assert sample() == sample()
+    first = sample(13)
+    assert sample(13) == first
+    assert sample(14) != first  # the seed reaches the sampler: it is not ignored
 
 
 def test_official_client_lists_the_model(sdk) -> None:
