@@ -205,6 +205,14 @@ def test_env_example_itself_holds_no_password_or_token() -> None:
     assert "change-me" not in (ROOT / ".env.example").read_text()
 
 
+def test_every_secret_in_env_example_has_its_containers_named_here() -> None:
+    """A secret added to .env.example needs a line in GENERATED or OPTIONAL (and in the compose
+    file, for the containers that use it): it must not ride along with the shared settings."""
+    text = (ROOT / ".env.example").read_text()
+    named = set(re.findall(r"^(?:# )?([A-Z][A-Z0-9_]*)=", text, re.MULTILINE))
+    assert {name for name in named if SECRET_NAME.search(name)} == set(GENERATED) | set(OPTIONAL)
+
+
 def test_no_container_reads_the_env_file_whole(raw: dict) -> None:
     for name, service in {**raw["services"], "x-app": raw["x-app"]}.items():
         assert "env_file" not in service, f"{name} reads an env_file: every variable in it reaches it"
@@ -281,8 +289,8 @@ def test_what_env_example_says_an_empty_token_does_is_what_the_api_does(tmp_path
 def test_every_setting_in_env_example_reaches_the_containers(raw: dict) -> None:
     """A WEBSYNTH_* setting reaches a container only through x-settings (or as a named secret)."""
     example = (ROOT / ".env.example").read_text()
-    settings = set(re.findall(r"^(WEBSYNTH_[A-Z0-9_]+)=", example, re.MULTILINE)) - set(GENERATED)
-    assert set(raw["x-settings"]) == settings
+    named = set(re.findall(r"^(WEBSYNTH_[A-Z0-9_]+)=", example, re.MULTILINE))
+    assert set(raw["x-settings"]) == {name for name in named if not SECRET_NAME.search(name)}
     assert all(value is None for value in raw["x-settings"].values())  # taken from .env, never fixed here
     assert not any(SECRET_NAME.search(name) for name in raw["x-settings"])
     for name in APP_SERVICES:

@@ -15,7 +15,7 @@ from tests.llm.faults import FaultInjectingApp
 pytestmark = pytest.mark.anyio
 
 
-def echo_replies(messages, *, n, seed, temperature):
+def scripted_echo_replies(messages, *, n, seed, temperature):
     """Replies that spell out what arrived, so the test sees each argument cross the wire."""
     return [f"seed={seed} temperature={temperature} choice={i} of {n}" for i in range(n)]
 
@@ -26,12 +26,12 @@ def client(url: str, **kwargs) -> OpenAIBackend:
 
 
 @pytest.fixture
-def echo_app():
-    return create_app(ScriptedBackend(echo_replies, model="echo"), "echo")
+def scripted_echo_app():
+    return create_app(ScriptedBackend(scripted_echo_replies, model="echo"), "echo")
 
 
-async def test_n_seed_temperature_and_usage_cross_the_wire(echo_app, messages) -> None:
-    with running_server(echo_app) as url:
+async def test_n_seed_temperature_and_usage_cross_the_wire(scripted_echo_app, messages) -> None:
+    with running_server(scripted_echo_app) as url:
         backend = client(url)
         generation = await backend.generate(messages, n=3, seed=9, temperature=0.25)
         await backend.aclose()
@@ -54,8 +54,8 @@ async def test_stop_and_max_tokens_are_honoured_by_the_server(messages) -> None:
     assert (cut.texts, cut.completions[0].finish_reason) == (["click"], "length")
 
 
-async def test_constraint_is_sent_as_structured_outputs(echo_app, messages) -> None:
-    recorder = FaultInjectingApp(echo_app)
+async def test_constraint_is_sent_as_structured_outputs(scripted_echo_app, messages) -> None:
+    recorder = FaultInjectingApp(scripted_echo_app)
     with running_server(recorder) as url:
         backend = client(url)
         await backend.generate(messages, constraint=Constraint(regex=r"click \[\d+\]"), seed=1, stop=["\n"])
@@ -87,8 +87,8 @@ async def test_tiny_model_behind_the_server_honours_choice_and_seed(tiny_backend
     assert (first.prompt_tokens, first.completion_tokens) == (direct.prompt_tokens, direct.completion_tokens)
 
 
-async def test_server_error_then_success_is_retried(echo_app, messages) -> None:
-    flaky = FaultInjectingApp(echo_app, fail_first=1, status=503)
+async def test_server_error_then_success_is_retried(scripted_echo_app, messages) -> None:
+    flaky = FaultInjectingApp(scripted_echo_app, fail_first=1, status=503)
     with running_server(flaky) as url:
         backend = client(url, max_retries=2)
         generation = await backend.generate(messages, n=2, seed=4)
@@ -98,8 +98,8 @@ async def test_server_error_then_success_is_retried(echo_app, messages) -> None:
     assert generation.texts == [f"seed=4 temperature=1.0 choice={i} of 2" for i in range(2)]
 
 
-async def test_rate_limit_with_retry_after_is_retried(echo_app, messages) -> None:
-    limited = FaultInjectingApp(echo_app, fail_first=2, status=429, headers={"retry-after": "0"})
+async def test_rate_limit_with_retry_after_is_retried(scripted_echo_app, messages) -> None:
+    limited = FaultInjectingApp(scripted_echo_app, fail_first=2, status=429, headers={"retry-after": "0"})
     with running_server(limited) as url:
         backend = client(url, max_retries=2)
         generation = await backend.generate(messages)
@@ -108,8 +108,8 @@ async def test_rate_limit_with_retry_after_is_retried(echo_app, messages) -> Non
     assert generation.texts == ["seed=None temperature=1.0 choice=0 of 1"]
 
 
-async def test_persistent_server_errors_raise_after_the_bounded_retries(echo_app, messages) -> None:
-    broken = FaultInjectingApp(echo_app, fail_first=100, status=502)
+async def test_persistent_server_errors_raise_after_the_bounded_retries(scripted_echo_app, messages) -> None:
+    broken = FaultInjectingApp(scripted_echo_app, fail_first=100, status=502)
     with running_server(broken) as url:
         backend = client(url, max_retries=2)
         with pytest.raises(LLMError, match=r"failed after 3 attempts; last: HTTP 502: injected fault 3"):
@@ -118,8 +118,8 @@ async def test_persistent_server_errors_raise_after_the_bounded_retries(echo_app
     assert len(broken.bodies) == 3
 
 
-async def test_client_errors_are_not_retried(echo_app, tiny_backend, messages) -> None:
-    recorder = FaultInjectingApp(echo_app)
+async def test_client_errors_are_not_retried(scripted_echo_app, tiny_backend, messages) -> None:
+    recorder = FaultInjectingApp(scripted_echo_app)
     with running_server(recorder) as url:
         backend = OpenAIBackend(f"{url}/v1", "no-such-model", backoff_s=0.01)
         with pytest.raises(LLMRequestError, match="HTTP 404: The model 'no-such-model' does not exist"):
@@ -134,8 +134,8 @@ async def test_client_errors_are_not_retried(echo_app, tiny_backend, messages) -
         await backend.aclose()
 
 
-async def test_a_server_slower_than_the_timeout_fails_after_retries(echo_app, messages) -> None:
-    slow = FaultInjectingApp(echo_app, delay_s=1.5)
+async def test_a_server_slower_than_the_timeout_fails_after_retries(scripted_echo_app, messages) -> None:
+    slow = FaultInjectingApp(scripted_echo_app, delay_s=1.5)
     with running_server(slow) as url:
         backend = client(url, timeout_s=0.2, max_retries=1)
         with pytest.raises(LLMError, match=r"failed after 2 attempts; last: timed out"):
@@ -154,8 +154,8 @@ async def test_connection_refused_fails_after_retries(messages) -> None:
     await backend.aclose()
 
 
-async def test_build_backend_reads_openai_settings(echo_app, messages) -> None:
-    with running_server(echo_app) as url:
+async def test_build_backend_reads_openai_settings(scripted_echo_app, messages) -> None:
+    with running_server(scripted_echo_app) as url:
         settings = BackendSettings(
             backend="openai", model="echo", base_url=f"{url}/v1", timeout_s=5, max_retries=0
         )
