@@ -187,6 +187,8 @@ def test_the_setup_command_generates_every_secret_once(project: Path) -> None:
     assert all(re.fullmatch(r"[0-9a-f]{48}", v) for v in values), values
     assert len(set(values)) == len(values)
     assert not (project / ".env.bak").exists()
+    readme = (ROOT / "README.md").read_text()
+    assert all(line.strip() in readme for line in setup_command().splitlines()), "README's set-up differs"
 
 
 @pytest.mark.parametrize("name", sorted(GENERATED))
