@@ -78,7 +78,10 @@ class RefusingProxy:
     def start(self) -> RefusingProxy:
         if self._thread is None:
             self._thread = threading.Thread(
-                target=self._server.serve_forever, name="refusing-proxy", daemon=True
+                target=self._server.serve_forever,
+                kwargs={"poll_interval": 0.05},  # stop() waits for one poll
+                name="refusing-proxy",
+                daemon=True,
             )
             self._thread.start()
         return self
