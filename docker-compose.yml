@@ -56,6 +56,9 @@ x-settings: &settings
   WEBSYNTH_REWARD__LLM__MODEL:
   WEBSYNTH_REWARD__LLM__TEMPERATURE:
   WEBSYNTH_REWARD__LLM__MAX_TOKENS:
+  WEBSYNTH_LOCAL_LLM__MAX_CONCURRENCY:
+  WEBSYNTH_LOCAL_LLM__MAX_QUEUE:
+  WEBSYNTH_LOCAL_LLM__THREADS:
 
 # The URLs that carry a password, built here from .env's parts; only the containers that connect
 # get them. The passwords go into URLs: letters and digits only (the generated ones are hex).

@@ -291,7 +291,7 @@ def test_what_env_example_says_an_empty_token_does_is_what_the_api_does(tmp_path
 def test_every_setting_in_env_example_reaches_the_containers(raw: dict) -> None:
     """A WEBSYNTH_* setting reaches a container only through x-settings (or as a named secret)."""
     example = (ROOT / ".env.example").read_text()
-    named = set(re.findall(r"^(WEBSYNTH_[A-Z0-9_]+)=", example, re.MULTILINE))
+    named = set(re.findall(r"^(?:# )?(WEBSYNTH_[A-Z0-9_]+)=", example, re.MULTILINE))  # commented ones too
     assert set(raw["x-settings"]) == {name for name in named if not SECRET_NAME.search(name)}
     assert all(value is None for value in raw["x-settings"].values())  # taken from .env, never fixed here
     assert not any(SECRET_NAME.search(name) for name in raw["x-settings"])
