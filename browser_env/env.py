@@ -24,7 +24,7 @@ from playwright.sync_api import Browser, BrowserContext, CDPSession, Page, Reque
 from playwright.sync_api import Error as PlaywrightError
 
 from browser_env.allowlist import Allowlist
-from browser_env.axtree import NodeInfo, render_observation
+from browser_env.axtree import NodeInfo, filter_viewport, render_observation
 from browser_env.guard import REFUSED_HEADER, OnRefused, RefusingProxy
 from common.actions import Action, ActionParseError, ActionType, parse_action
 from common.observation import Observation, parse_observation
@@ -90,6 +90,8 @@ class EnvConfig:
     action_timeout_ms: int = 10_000
     navigation_timeout_ms: int = 30_000
     screenshots: bool = False  # attach a PNG to every observation
+    # WebArena's option (off by default there too): show only nodes at least 60% on screen
+    current_viewport_only: bool = False
 
 
 @dataclass(frozen=True)
@@ -230,7 +232,8 @@ class BrowserEnv:
         except PlaywrightError:
             titles = None
         current = pages.index(page) if page in pages else 0
-        text, infos = render_observation(nodes, titles, current, n_tabs=len(pages))
+        viewport = self._viewport_filter(page) if self.config.current_viewport_only else None
+        text, infos = render_observation(nodes, titles, current, n_tabs=len(pages), viewport=viewport)
         want_png = self.config.screenshots if screenshot is None else screenshot
         png = page.screenshot(type="png") if want_png else None
         snap = Snapshot(
@@ -238,6 +241,30 @@ class BrowserEnv:
         )
         self._last = snap
         return snap
+
+    def _viewport_filter(self, page: Page) -> Callable[[list[dict]], list[dict]]:
+        """WebArena's viewport filter over this page's boxes, measured the way WebArena does.
+
+        Each node's box is its DOM node's ``getBoundingClientRect()`` (a text node's Range rect),
+        read with ``DOM.resolveNode`` + ``Runtime.callFunctionOn`` as ``processors.py`` does; the
+        window is ``screen.width`` x ``screen.height``. Two CDP calls per node: a big page costs
+        a second or more, which is why the option is off unless asked for.
+        """
+        cdp = self._session(page)
+        window = (float(page.evaluate("window.screen.width")), float(page.evaluate("window.screen.height")))
+
+        def keep_on_screen(nodes: list[dict]) -> list[dict]:
+            bounds: dict[str, list[float] | None] = {}
+            for node in nodes:
+                if "backendDOMNodeId" not in node:
+                    bounds[node["nodeId"]] = None
+                elif node.get("role", {}).get("value") == "RootWebArea":
+                    bounds[node["nodeId"]] = [0.0, 0.0, 10.0, 10.0]
+                else:
+                    bounds[node["nodeId"]] = _client_rect(cdp, node["backendDOMNodeId"])
+            return filter_viewport(nodes, bounds, window)
+
+        return keep_on_screen
 
     # ------------------------------------------------------------------ actions
     def step(self, action: Action | str) -> StepResult:
@@ -503,6 +530,35 @@ def _first_navigation(refusals: list[RefusedRequest] | tuple[RefusedRequest, ...
 def _describe(refused: RefusedRequest) -> str:
     via = f" (redirected from {refused.redirected_from})" if refused.redirected_from else ""
     return f"{refused.url}{via} refused: {refused.reason}"
+
+
+_CLIENT_RECT_JS = """function() {
+  if (this.nodeType == 3) {
+    var range = document.createRange();
+    range.selectNode(this);
+    var rect = range.getBoundingClientRect().toJSON();
+    range.detach();
+    return rect;
+  }
+  return this.getBoundingClientRect().toJSON();
+}"""
+
+
+def _client_rect(cdp: CDPSession, backend_id: int) -> list[float] | None:
+    """``[x, y, width, height]`` of a DOM node in viewport coordinates; None when it has none."""
+    try:
+        handle = cdp.send("DOM.resolveNode", {"backendNodeId": int(backend_id)})
+        rect = cdp.send(
+            "Runtime.callFunctionOn",
+            {
+                "objectId": handle["object"]["objectId"],
+                "functionDeclaration": _CLIENT_RECT_JS,
+                "returnByValue": True,
+            },
+        )["result"]["value"]
+    except (PlaywrightError, KeyError):
+        return None
+    return [rect["x"], rect["y"], rect["width"], rect["height"]]
 
 
 def _playwright_keys(key_comb: str) -> str:

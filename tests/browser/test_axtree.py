@@ -311,3 +311,52 @@ def test_newer_chromium_additions_are_removed() -> None:
     assert text == (
         "Tab 0 (current): Page\n\n[1] RootWebArea 'Page' focused: True\n\t[2] link 'Home'\n\t[5] img 'Logo'"
     )
+
+
+# --- Chromium 156 parity and WebArena's viewport filter (pure; the real-page checks are in
+# tests/browser/test_webarena_conformance.py) ---------------------------------------------------
+
+
+def test_viewport_ratio_keeps_webarenas_operator_precedence() -> None:
+    from browser_env.axtree import viewport_ratio
+
+    # half of a 100x100 box on screen: overlap 100*50 = 5000, then / 100 * 100 -> 5000, not 0.5
+    assert viewport_ratio(0, 670, 100, 100, 1280, 720) == 5000
+    assert viewport_ratio(0, 800, 100, 100, 1280, 720) == 0
+
+
+def test_filter_viewport_splices_children_of_dropped_nodes_into_their_place() -> None:
+    from browser_env.axtree import filter_viewport
+
+    nodes = [
+        {"nodeId": "1", "role": {"value": "RootWebArea"}, "childIds": ["2", "5"]},
+        {"nodeId": "2", "parentId": "1", "role": {"value": "generic"}, "childIds": ["3", "4"]},
+        {"nodeId": "3", "parentId": "2", "role": {"value": "link"}, "childIds": []},
+        {"nodeId": "4", "parentId": "2", "role": {"value": "link"}, "childIds": []},
+        {"nodeId": "5", "parentId": "1", "role": {"value": "button"}, "childIds": []},
+    ]
+    bounds = {"1": [0, 0, 10, 10], "2": None, "3": [0, 0, 50, 20], "4": [0, 900, 50, 20], "5": [0, 0, 0, 9]}
+    kept = filter_viewport(nodes, bounds, (1280, 720))
+    assert [n["nodeId"] for n in kept] == ["1", "3"]
+    # 2 (no box) gives its place to 3 and 4; 4 (below the fold) and 5 (zero width) go too
+    assert kept[0]["childIds"] == ["3"]
+    assert kept[1]["parentId"] == "1"
+    assert nodes[0]["childIds"] == ["2", "5"]  # the input is untouched
+
+
+def test_adapt_maps_section_header_footer_and_details_groups_only() -> None:
+    nodes = [
+        {"nodeId": "1", "role": {"value": "sectionheader"}, "childIds": ["2"]},
+        {"nodeId": "2", "role": {"value": "InlineTextBox"}},
+        {"nodeId": "3", "role": {"value": "sectionfooter"}},
+        {"nodeId": "4", "role": {"value": "group"}, "chromeRole": {"type": "internalRole", "value": 34}},
+        {"nodeId": "5", "role": {"value": "group"}, "chromeRole": {"type": "internalRole", "value": 93}},
+    ]
+    adapted = adapt_chromium_nodes(nodes)
+    assert [(n["nodeId"], n["role"]["value"]) for n in adapted] == [
+        ("1", "HeaderAsNonLandmark"),
+        ("3", "FooterAsNonLandmark"),
+        ("4", "Details"),
+        ("5", "group"),
+    ]
+    assert adapted[0]["childIds"] == []  # the dropped InlineTextBox leaves its parent's children
