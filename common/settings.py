@@ -127,6 +127,36 @@ class EvalSettings(BaseModel):
     policy_timeout_s: float = 300.0  # one policy call over HTTP
 
 
+class WebArenaSettings(BaseModel):
+    """Where a WebArena deployment lives, and how its tasks are judged (evaluation/webarena).
+
+    Each site is the base URL that replaces its placeholder in the task configs
+    (``__SHOPPING__`` -> ``shopping``, ...), e.g. ``WEBSYNTH_WEBARENA__SHOPPING=http://host:7770``.
+    A task naming a site that is not set is refused with the variable to set.
+    """
+
+    shopping: str | None = None  # __SHOPPING__ (OneStopShop, port 7770 in WebArena's setup)
+    shopping_admin: str | None = None  # __SHOPPING_ADMIN__ (Magento admin, :7780/admin)
+    reddit: str | None = None  # __REDDIT__ (Postmill, :9999)
+    gitlab: str | None = None  # __GITLAB__ (:8023)
+    wikipedia: str | None = None  # __WIKIPEDIA__ (Kiwix, :8888/wikipedia_en_all_maxi_2022-05/A/...)
+    map: str | None = None  # __MAP__ (OpenStreetMap, :3000)
+    homepage: str | None = None  # __HOMEPAGE__ (:4399)
+    # Playwright storage-state files of logged-in users, WebArena's .auth/<site>_state.json (made by
+    # its browser_env/auto_login.py); a config's "./.auth/x_state.json" is looked up in this folder.
+    auth_dir: str | None = None
+    # vab: VisualAgentBench's WebArena-Lite evaluator (the paper's numbers); webarena: the original
+    rules: Literal["vab", "webarena"] = "vab"
+    # the fuzzy_match / N/A judge (gpt-4-1106-preview upstream); scripted by default, so a run
+    # with fuzzy tasks must name a real model: WEBSYNTH_WEBARENA__JUDGE__BACKEND=openai ...
+    judge: BackendSettings = Field(default_factory=lambda: BackendSettings(temperature=0.0, max_tokens=768))
+    # the Magento admin account the shopping_* helper functions of program_html use (REST API)
+    shopping_admin_user: str = "admin"
+    shopping_admin_password: str = "admin1234"
+    # seconds to wait on a program_html target page after it loads (upstream sleeps 3)
+    settle_s: float = 3.0
+
+
 class Settings(BaseSettings):
     model_config = SettingsConfigDict(
         env_prefix="WEBSYNTH_", env_nested_delimiter="__", env_file=".env", extra="ignore"
@@ -145,6 +175,7 @@ class Settings(BaseSettings):
     search: SearchSettings = Field(default_factory=SearchSettings)
     local_llm: LocalLLMSettings = Field(default_factory=LocalLLMSettings)
     eval: EvalSettings = Field(default_factory=EvalSettings)
+    webarena: WebArenaSettings = Field(default_factory=WebArenaSettings)
 
 
 @lru_cache(maxsize=1)
