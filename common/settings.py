@@ -145,6 +145,10 @@ class WebArenaSettings(BaseModel):
     # Playwright storage-state files of logged-in users, WebArena's .auth/<site>_state.json (made by
     # its browser_env/auto_login.py); a config's "./.auth/x_state.json" is looked up in this folder.
     auth_dir: str | None = None
+    # the task files the "webarena" and "webarena-lite" suites read (test.raw.json and VAB's
+    # test_webarena_lite.raw.json; neither ships with the project)
+    test_file: str | None = None
+    lite_file: str | None = None
     # vab: VisualAgentBench's WebArena-Lite evaluator (the paper's numbers); webarena: the original
     rules: Literal["vab", "webarena"] = "vab"
     # the fuzzy_match / N/A judge (gpt-4-1106-preview upstream); scripted by default, so a run

@@ -15,6 +15,8 @@ from evaluation.task import EvalSuite
 SUITES: dict[str, str] = {
     "miniwob": "evaluation.suites.miniwob:miniwob_suite",
     "example-site": "evaluation.suites.example_site:example_site_suite",
+    "webarena": "evaluation.webarena.task:webarena_suite",
+    "webarena-lite": "evaluation.webarena.task:webarena_lite_suite",
 }
 
 

@@ -142,8 +142,9 @@ def load_tasks(
     task_ids: list[int] | None = None,
     sites: list[str] | None = None,
 ) -> list[TaskConfig]:
-    """The file's tasks (those with ``task_ids`` / touching ``sites``, if given), sites filled in.
+    """The file's tasks (those with ``task_ids`` / only on ``sites``, if given), sites filled in.
 
+    ``sites`` keeps the tasks all of whose sites are listed (a multi-site task needs them all).
     Placeholders are filled only in the tasks selected, so a run over the shopping tasks needs
     only the shopping URL set. An asked-for id the file lacks is a ConfigError.
     """
@@ -154,7 +155,7 @@ def load_tasks(
         task = _task(raw, where)
         if task_ids is not None and task.task_id not in task_ids:
             continue
-        if sites is not None and not set(task.sites) & set(sites):
+        if sites is not None and not set(task.sites) <= set(sites):
             continue
         chosen.append(task)
     if task_ids is not None:
