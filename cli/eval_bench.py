@@ -147,7 +147,14 @@ async def _run_fidelity(
     seed: int,
 ) -> list[Any]:
     from evaluation.fidelity import CopyPageWorldModel, evaluate_fidelity
-    from evaluation.models import Meter, MeteredPredictor, MeteredScorer, roles_from_settings
+    from evaluation.models import (
+        Meter,
+        MeteredPredictor,
+        MeteredScorer,
+        RolePredictor,
+        RoleScorer,
+        roles_from_settings,
+    )
 
     meter = Meter()
     reports = []
@@ -162,18 +169,24 @@ async def _run_fidelity(
             stack.push_async_callback(role_set.aclose)
         scorer, reward_name = None, None
         if reward == "settings":
-            scorer, reward_name = MeteredScorer(role_set.reward.score, meter), settings.reward.llm.model
+            scorer, reward_name = (
+                MeteredScorer(RoleScorer(role_set.reward.score), meter),
+                settings.reward.llm.model,
+            )
         elif reward != "none":
             from services.reward.client import RewardClient
 
             client = await stack.enter_async_context(RewardClient(reward, token=settings.reward.auth_token))
-            scorer, reward_name = MeteredScorer(client.score, meter), reward
+            scorer, reward_name = MeteredScorer(RoleScorer(client.score), meter), reward
         runs: list[tuple[str, Any]] = []
         if world_model == "copy" or compare_floor:
             runs.append((CopyPageWorldModel.name, CopyPageWorldModel()))
         if world_model == "settings":
             runs.append(
-                (settings.world_model.llm.model, MeteredPredictor(role_set.world_model.predict, meter))
+                (
+                    settings.world_model.llm.model,
+                    MeteredPredictor(RolePredictor(role_set.world_model.predict), meter),
+                )
             )
         elif world_model != "copy":
             from services.world_model.client import WorldModelClient
@@ -181,7 +194,7 @@ async def _run_fidelity(
             client = await stack.enter_async_context(
                 WorldModelClient(world_model, token=settings.world_model.auth_token)
             )
-            runs.append((world_model, MeteredPredictor(client.predict, meter)))
+            runs.append((world_model, MeteredPredictor(RolePredictor(client.predict), meter)))
         with Progress(
             TextColumn("{task.description}"),
             BarColumn(),

@@ -4,9 +4,10 @@
 the one coroutine a role object and its HTTP client share (``Policy.propose`` /
 ``PolicyClient.propose``, ``WorldModel.predict`` / ``WorldModelClient.predict``,
 ``Reward.score`` / ``RewardClient.score``), so fidelity and the baselines run on in-process models
-and on deployed services alike. :class:`Meter` counts every model call the way the search's cost
-log does: one call per request (a role's retries are inside its usage), and tokens from usage.
-A request that raises is one failed call and comes back as its exception, never raised.
+and on deployed services alike (a request that raises comes back as its exception). :func:`metered`
+wraps any implementation of the interfaces and counts every model call in a :class:`Meter` the
+way the search's cost log does: one call per request (a role's retries are inside its usage), and
+tokens from usage.
 
 Only the interfaces' public names are used (``services.search.mcts``), so these adapters do not
 depend on how the search service wires its own.
@@ -17,6 +18,7 @@ from __future__ import annotations
 import asyncio
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 from common.llm import build_backend
 from common.schemas import (
@@ -63,9 +65,12 @@ def _usage_of(exc: BaseException) -> Usage | None:
     return usage if isinstance(usage, Usage) else None
 
 
-class MeteredProposer:
-    def __init__(self, propose: Callable[[PolicyRequest], Awaitable[PolicyResponse]], meter: Meter) -> None:
-        self._propose, self.meter = propose, meter
+# --- the interfaces over a role's (or its client's) coroutine ----------------------------------
+
+
+class RoleProposer:
+    def __init__(self, propose: Callable[[PolicyRequest], Awaitable[PolicyResponse]]) -> None:
+        self._propose = propose
 
     async def propose(self, state: NodeState) -> Proposal:
         request = PolicyRequest(
@@ -76,29 +81,20 @@ class MeteredProposer:
             k=state.k,
             seed=state.seed,
         )
-        try:
-            response = await self._propose(request)
-        except Exception as exc:
-            self.meter.add("policy", _usage_of(exc), failed=True)
-            raise
-        self.meter.add("policy", response.usage)
+        response = await self._propose(request)
         reason = response.shortfall.reason or None if response.shortfall else None
         return Proposal(candidates=list(response.candidates), usage=response.usage, error=reason)
 
 
-class MeteredPredictor:
-    def __init__(
-        self, predict: Callable[[WorldModelRequest], Awaitable[WorldModelResponse]], meter: Meter
-    ) -> None:
-        self._predict, self.meter = predict, meter
+class RolePredictor:
+    def __init__(self, predict: Callable[[WorldModelRequest], Awaitable[WorldModelResponse]]) -> None:
+        self._predict = predict
 
     async def _one(self, request: WorldModelRequest) -> Prediction | Exception:
         try:
             response = await self._predict(request)
         except Exception as exc:
-            self.meter.add("world_model", _usage_of(exc), failed=True)
             return exc
-        self.meter.add("world_model", response.usage)
         return Prediction(observation=response.observation, url=response.url, usage=response.usage)
 
     async def predict(self, state: NodeState, actions: list[str]) -> list[Prediction | Exception]:
@@ -116,17 +112,15 @@ class MeteredPredictor:
         return list(await asyncio.gather(*(self._one(r) for r in requests)))
 
 
-class MeteredScorer:
-    def __init__(self, score: Callable[[RewardRequest], Awaitable[RewardResponse]], meter: Meter) -> None:
-        self._score, self.meter = score, meter
+class RoleScorer:
+    def __init__(self, score: Callable[[RewardRequest], Awaitable[RewardResponse]]) -> None:
+        self._score = score
 
     async def _one(self, request: RewardRequest) -> Score | Exception:
         try:
             response = await self._score(request)
         except Exception as exc:
-            self.meter.add("reward", _usage_of(exc), failed=True)
             return exc
-        self.meter.add("reward", response.usage)
         return Score(response.score, response.reason, response.value, response.usage)
 
     async def score(self, objective: str, items: list[ScoreInput]) -> list[Score | Exception]:
@@ -143,6 +137,56 @@ class MeteredScorer:
         return list(await asyncio.gather(*(self._one(r) for r in requests)))
 
 
+# --- counting, over any implementation of the interfaces --------------------------------------
+
+
+class MeteredProposer:
+    def __init__(self, inner: Any, meter: Meter) -> None:
+        self.inner, self.meter = inner, meter
+
+    async def propose(self, state: NodeState) -> Proposal:
+        try:
+            proposal = await self.inner.propose(state)
+        except Exception as exc:
+            self.meter.add("policy", _usage_of(exc), failed=True)
+            raise
+        self.meter.add("policy", proposal.usage)
+        return proposal
+
+
+class MeteredPredictor:
+    def __init__(self, inner: Any, meter: Meter) -> None:
+        self.inner, self.meter = inner, meter
+
+    async def predict(self, state: NodeState, actions: list[str]) -> list[Prediction | Exception]:
+        results = await self.inner.predict(state, actions)
+        for r in results:
+            failed = isinstance(r, Exception)
+            self.meter.add("world_model", _usage_of(r) if failed else r.usage, failed=failed)
+        return results
+
+
+class MeteredScorer:
+    def __init__(self, inner: Any, meter: Meter) -> None:
+        self.inner, self.meter = inner, meter
+
+    async def score(self, objective: str, items: list[ScoreInput]) -> list[Score | Exception]:
+        results = await self.inner.score(objective, items)
+        for r in results:
+            failed = isinstance(r, Exception)
+            self.meter.add("reward", _usage_of(r) if failed else r.usage, failed=failed)
+        return results
+
+
+def metered(models: Models, meter: Meter) -> Models:
+    """``models`` with every call counted in ``meter`` (one per candidate list, page, score)."""
+    return Models(
+        proposer=MeteredProposer(models.proposer, meter),
+        predictor=MeteredPredictor(models.predictor, meter),
+        scorer=MeteredScorer(models.scorer, meter),
+    )
+
+
 @dataclass
 class RoleSet:
     """In-process role objects built from settings, and the search's models over them.
@@ -157,10 +201,14 @@ class RoleSet:
     backends: list[object] = field(default_factory=list)
 
     def models(self) -> Models:
-        return Models(
-            proposer=MeteredProposer(self.policy.propose, self.meter),  # type: ignore[union-attr]
-            predictor=MeteredPredictor(self.world_model.predict, self.meter),  # type: ignore[union-attr]
-            scorer=MeteredScorer(self.reward.score, self.meter),  # type: ignore[union-attr]
+        """The roles as the search's interfaces, counted in ``meter`` (all three roles needed)."""
+        return metered(
+            Models(
+                proposer=RoleProposer(self.policy.propose),  # type: ignore[union-attr]
+                predictor=RolePredictor(self.world_model.predict),  # type: ignore[union-attr]
+                scorer=RoleScorer(self.reward.score),  # type: ignore[union-attr]
+            ),
+            self.meter,
         )
 
     async def aclose(self) -> None:
@@ -181,7 +229,8 @@ def roles_from_settings(
     backends: dict[str, object] = {}
 
     def backend(section: object) -> object:
-        key = section.llm.model_dump_json()  # type: ignore[attr-defined]
+        # the roles pass temperature and max_tokens per call: they do not make another backend
+        key = section.llm.model_dump_json(exclude={"temperature", "max_tokens"})  # type: ignore[attr-defined]
         if key not in backends:
             backends[key] = build_backend(section.llm)  # type: ignore[attr-defined]
         return backends[key]
