@@ -136,6 +136,13 @@ def _summary_table(rows: list[dict[str, Any]]) -> Table:
     return table
 
 
+def _advance(console: Console, progress: Progress, bar: Any, name: str, result: Any) -> None:
+    progress.advance(bar)
+    if not console.is_terminal:  # a log file gets one line per transition instead of a bar
+        outcome = f"page F1 {result.page.f1:.3f}" if result.ok else f"failed ({(result.error or '')[:80]})"
+        console.print(f"{name}: {result.source} {result.action}: {outcome}")
+
+
 async def _run_fidelity(
     console: Console,
     transitions: list[Any],
@@ -145,6 +152,7 @@ async def _run_fidelity(
     compare_floor: bool,
     alternatives: int,
     seed: int,
+    rank_only: str | None,
 ) -> list[Any]:
     from evaluation.fidelity import CopyPageWorldModel, evaluate_fidelity
     from evaluation.models import (
@@ -212,7 +220,8 @@ async def _run_fidelity(
                     reward_model=reward_name,
                     alternatives=alternatives,
                     seed=seed,
-                    on_result=lambda _r, bar=bar: progress.advance(bar),
+                    rank=(lambda t: t.source.startswith(rank_only)) if rank_only else None,
+                    on_result=lambda r, bar=bar, name=name: _advance(console, progress, bar, name, r),
                 )
                 report.calls = dict(meter.calls)
                 reports.append(report)
@@ -237,6 +246,9 @@ def fidelity_command(
     reward_max_tokens: int | None = typer.Option(None, min=1, help="cap of the reward model's reply"),
     retries: int | None = typer.Option(None, min=0, help="extra attempts on a malformed reply"),
     alternatives: int = typer.Option(2, min=0, help="other actions per transition for the ranking test"),
+    rank_only: str | None = typer.Option(
+        None, help="rank only transitions whose source starts with this (e.g. 'example:'); it costs the most"
+    ),
     limit: int | None = typer.Option(None, min=1, help="only the first N transitions"),
     seed: int = typer.Option(0),
     out: Path = typer.Option(Path("websynth-out/fidelity.json"), help="results file (JSON)"),
@@ -267,7 +279,9 @@ def fidelity_command(
     items = _transitions(console, fixtures, example_site, transitions, objective, chromium)[: limit or None]
     try:
         reports = asyncio.run(
-            _run_fidelity(console, items, settings, world_model, reward, compare_floor, alternatives, seed)
+            _run_fidelity(
+                console, items, settings, world_model, reward, compare_floor, alternatives, seed, rank_only
+            )
         )
     except Exception as exc:  # a backend that cannot be built or reached: one line, no traceback
         from services._client import ServiceUnavailableError

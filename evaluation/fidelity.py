@@ -409,13 +409,19 @@ async def evaluate_fidelity(
     reward_model: str | None = None,
     alternatives: int = 2,
     seed: int = 0,
+    rank: Callable[[RealTransition], bool] | None = None,
     on_result: Callable[[TransitionResult], None] | None = None,
 ) -> FidelityReport:
-    """Every transition in order (one at a time: real backends serialise anyway)."""
+    """Every transition in order (one at a time: real backends serialise anyway).
+
+    ``rank`` picks the transitions that get the ranking test (default: all with an objective);
+    each costs ``1 + alternatives`` predictions and as many scores, the others one prediction.
+    """
     report = FidelityReport(world_model=world_model, reward_model=reward_model)
     for transition in transitions:
+        ranker = scorer if rank is None or rank(transition) else None
         result = await evaluate_transition(
-            transition, predictor, scorer, alternatives=alternatives, seed=seed
+            transition, predictor, ranker, alternatives=alternatives, seed=seed
         )
         report.results.append(result)
         if on_result is not None:
