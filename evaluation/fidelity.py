@@ -267,6 +267,10 @@ class TransitionResult:
     ranking: Ranking | None = None
 
 
+def mean(values: Sequence[float]) -> float | None:
+    return sum(values) / len(values) if values else None
+
+
 @dataclass
 class FidelityReport:
     world_model: str
@@ -276,7 +280,6 @@ class FidelityReport:
 
     def summary(self) -> dict[str, Any]:
         n = len(self.results)
-        mean = lambda values: sum(values) / len(values) if values else None  # noqa: E731
         urls = [r.url_exact for r in self.results if r.url_exact is not None]
         ranked = [r.ranking for r in self.results if r.ranking is not None]
         return {

@@ -8,9 +8,8 @@ final page, a success only at 1.0 (WebArena counts a task solved when the produc
 evaluators is 1).
 
 Suites ``webarena`` (``settings.webarena.test_file``) and ``webarena-lite`` (``lite_file``) list
-every task of their file as one problem (seed 0: WebArena tasks take no seed) in the split
-``test``; ``WEBSYNTH_WEBARENA__SITES``-style filtering is left to the run (``--task``). Their
-browser may load only the configured sites' hosts.
+every task of their file whose sites are all configured as one problem (seed 0: WebArena tasks
+take no seed) in the split ``test``. Their browser may load only the configured sites' hosts.
 """
 
 from __future__ import annotations
@@ -113,7 +112,13 @@ class JudgeSlot:
 
     def get(self) -> Judge:
         if self._judge is None:
-            self._judge = Judge.from_settings(self.settings.judge)
+            try:
+                self._judge = Judge.from_settings(self.settings.judge)
+            except Exception as exc:  # LLMError and friends: a setting to fix, named
+                raise ConfigError(
+                    "this task's fuzzy_match needs a judge model: set WEBSYNTH_WEBARENA__JUDGE__BACKEND "
+                    f"(and __MODEL, __BASE_URL, __API_KEY) ({exc})"
+                ) from exc
         return self._judge
 
     def close(self) -> None:

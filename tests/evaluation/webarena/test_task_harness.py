@@ -146,3 +146,22 @@ def test_suites_name_what_to_set() -> None:
         webarena_suite(Settings(webarena=WebArenaSettings()))
     with pytest.raises(KeyError, match="no task"):
         WebArenaSuite("webarena", [], WebArenaSettings()).task("1")
+
+
+def test_a_fuzzy_task_without_a_judge_model_names_the_setting() -> None:
+    from evaluation.webarena.config import TaskConfig
+
+    raw = {
+        "task_id": 7,
+        "intent": "Who?",
+        "eval": {"eval_types": ["string_match"], "reference_answers": {"fuzzy_match": ["Emma"]}},
+    }
+    config = TaskConfig(7, "Who?", ("shopping",), ("http://x",), ("string_match",), None, raw)
+    suite = WebArenaSuite("webarena", [config], WebArenaSettings())  # the judge: scripted, no script
+
+    class NoPage:
+        page = None
+
+    episode = Episode("webarena", "7", 0, 0, "Who?", "http://x", answer="Emma")
+    with pytest.raises(ConfigError, match="WEBSYNTH_WEBARENA__JUDGE__BACKEND"):
+        suite.task("7").evaluate(NoPage(), episode)  # type: ignore[arg-type]
