@@ -187,3 +187,42 @@ def test_the_command_writes_results_and_refuses_bad_input(tmp_path: Path) -> Non
     assert "world-model fidelity" in result.output
     missing = CliRunner().invoke(app, ["eval", "fidelity", "--transitions", str(tmp_path / "nope.jsonl")])
     assert missing.exit_code == 2 and "no such transitions file" in missing.output
+
+
+def test_the_world_model_service_over_http_is_measured_like_the_role(
+    example_path: list[RealTransition],
+) -> None:
+    """The example site's scripted world model served by the real app, called through its client."""
+    from common.llm import ScriptedBackend
+    from common.settings import WorldModelSettings
+    from evaluation.models import Meter, MeteredPredictor, RolePredictor
+    from example_site.scripted import world_model as scripted_world_model
+    from services.world_model.app import create_app
+    from services.world_model.client import WorldModelClient
+    from services.world_model.role import WorldModel
+    from tests.helpers.servers import running_server
+
+    settings = WorldModelSettings()
+    role = WorldModel(ScriptedBackend(scripted_world_model, model="example-site-world_model"), settings)
+
+    async def measure(url: str | None) -> tuple[dict, Meter]:
+        meter = Meter()
+        if url is None:
+            predictor = MeteredPredictor(RolePredictor(role.predict), meter)
+            return (
+                await evaluate_fidelity(example_path, predictor, None, world_model="role")
+            ).summary(), meter
+        async with WorldModelClient(url) as client:
+            predictor = MeteredPredictor(RolePredictor(client.predict), meter)
+            return (
+                await evaluate_fidelity(example_path, predictor, None, world_model="http")
+            ).summary(), meter
+
+    in_process, in_meter = asyncio.run(measure(None))
+    with running_server(create_app(role, settings)) as base_url:
+        over_http, http_meter = asyncio.run(measure(base_url))
+    same = ("page_precision", "page_recall", "page_f1", "change_f1", "url_exact", "failed")
+    assert {k: over_http[k] for k in same} == {k: in_process[k] for k in same}
+    assert in_meter.calls == http_meter.calls == {"world_model": 3}
+    # the graph's next pages are the site's own text pages: close to Chromium's, never equal
+    assert 0.5 < in_process["page_f1"] < 1.0 and in_process["failed"] == 0
