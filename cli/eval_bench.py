@@ -41,6 +41,24 @@ def _fail(console: Console, message: str, code: int) -> typer.Exit:
     return typer.Exit(code)
 
 
+def _model_failure(console: Console, what: str, exc: Exception) -> typer.Exit:
+    """One line for a run that could not use its models: 2 misconfigured, 3 unreachable, 1 otherwise."""
+    from common.llm import LLMError
+    from services._client import ServiceUnavailableError
+
+    if isinstance(exc, ServiceUnavailableError):
+        return _fail(console, f"{what}: a model service is unreachable: {exc}", 3)
+    if isinstance(exc, LLMError):
+        return _fail(
+            console,
+            f"{what}: a model backend cannot be built ({exc}); set the role's WEBSYNTH_<ROLE>__LLM__* "
+            "settings, or use --model-path / --smollm2 (fidelity: also --world-model copy, --reward none; "
+            "baselines: --scripted)",
+            2,
+        )
+    return _fail(console, f"{what} failed: {type(exc).__name__}: {exc}", 1)
+
+
 def _local_model(
     settings: Settings,
     sections: tuple[str, ...],
@@ -284,10 +302,7 @@ def fidelity_command(
             )
         )
     except Exception as exc:  # a backend that cannot be built or reached: one line, no traceback
-        from services._client import ServiceUnavailableError
-
-        code = 3 if isinstance(exc, ServiceUnavailableError) else 1
-        raise _fail(console, f"fidelity run failed: {type(exc).__name__}: {exc}", code) from None
+        raise _model_failure(console, "fidelity", exc) from None
     out.parent.mkdir(parents=True, exist_ok=True)
     payload = {"transitions": [t.source for t in items], "reports": [r.to_dict() for r in reports]}
     tmp = out.with_suffix(out.suffix + ".tmp")
@@ -385,7 +400,7 @@ def baselines_command(
         try:
             results = asyncio.run(run())
         except Exception as exc:
-            raise _fail(console, f"baselines failed: {type(exc).__name__}: {exc}", 1) from None
+            raise _model_failure(console, "baselines", exc) from None
     table = Table(title=f"equal budget: {results[0].calls} model calls")
     for column in ("method", "calls", "tokens", "rollouts", "best value", "goal reached", "steps to best"):
         table.add_column(column, justify="left" if column == "method" else "right")

@@ -25,7 +25,11 @@ def test_webarena_configs_without_pages_get_one_grouped_reason_and_what_to_do(fi
 
 def test_different_reasons_are_listed_each_with_its_configs(tmp_path: Path) -> None:
     path = tmp_path / "tasks.json"
-    configs = [1, {"intent": "a", "start_url": "http://x.test/"}, {"intent": "b", "start_url": "http://x.test/"}]
+    configs = [
+        1,
+        {"intent": "a", "start_url": "http://x.test/"},
+        {"intent": "b", "start_url": "http://x.test/"},
+    ]
     path.write_text(json.dumps(configs))
     code, text = websynth("submit", str(path), "--api", f"http://127.0.0.1:{free_port()}")
     assert code == 2

@@ -187,6 +187,11 @@ def test_the_command_writes_results_and_refuses_bad_input(tmp_path: Path) -> Non
     assert "world-model fidelity" in result.output
     missing = CliRunner().invoke(app, ["eval", "fidelity", "--transitions", str(tmp_path / "nope.jsonl")])
     assert missing.exit_code == 2 and "no such transitions file" in missing.output
+    # the default reward section is the scripted backend without a script: a setting to fix
+    unset = CliRunner().invoke(
+        app, ["eval", "fidelity", "--world-model", "copy", "--limit", "1", "--out", str(out)]
+    )
+    assert unset.exit_code == 2 and "WEBSYNTH_<ROLE>__LLM__" in unset.output
 
 
 def test_the_world_model_service_over_http_is_measured_like_the_role(

@@ -203,8 +203,13 @@ class Script:
             ] * n
         assert messages[0]["content"] == REWARD.system
         self._enter("reward")
-        url = _url_of(_between(user, "The current web page's accessibility tree of the last state:\n",
-                               "\n\n** Your Response **:"))
+        url = _url_of(
+            _between(
+                user,
+                "The current web page's accessibility tree of the last state:\n",
+                "\n\n** Your Response **:",
+            )
+        )
         if url in self.failing_urls:
             raise RuntimeError(f"scripted reward backend is down for {url}")
         actions = _LAST_ACTION.findall(user)

@@ -104,8 +104,13 @@ def test_body_that_is_not_json_is_a_422(client: TestClient) -> None:
 
 
 def test_unknown_job_is_404_on_every_route(client: TestClient) -> None:
-    for method, path in [("get", ""), ("post", "/cancel"), ("get", "/tree"), ("get", "/trajectories"),
-                         ("get", "/export.jsonl")]:
+    for method, path in [
+        ("get", ""),
+        ("post", "/cancel"),
+        ("get", "/tree"),
+        ("get", "/trajectories"),
+        ("get", "/export.jsonl"),
+    ]:
         answer = getattr(client, method)(f"/v1/jobs/nope{path}")
         assert answer.status_code == 404, path
         assert answer.json()["detail"] == "no job with id 'nope'"
@@ -118,8 +123,13 @@ def test_bulk_webarena_configs_accept_those_with_a_start_page_and_give_a_reason_
     states = [json.loads(line) for line in lines]
     lite = json.loads((fixtures_dir / "webarena/test_webarena_lite.raw.json").read_text())
     usable = dict(lite[0], state=states[0]["state"], start_url=states[0]["start_url"])
-    body = [usable, lite[1], "not a config", {"state": states[1]["state"], "start_url": "x"},
-            dict(lite[2], state="no tree here")]
+    body = [
+        usable,
+        lite[1],
+        "not a config",
+        {"state": states[1]["state"], "start_url": "x"},
+        dict(lite[2], state="no tree here"),
+    ]
     answer = client.post("/v1/jobs/bulk", params={"iterations": 3, "seed": 5}, content=json.dumps(body))
     assert answer.status_code == 201
     result = answer.json()
@@ -144,8 +154,11 @@ def test_bulk_jsonl_records_with_several_intents_give_one_job_per_intent(
     answer = client.post("/v1/jobs/bulk", content=body, headers={"Content-Type": "application/jsonl"})
     assert answer.status_code == 201
     accepted = answer.json()["accepted"]
-    expected = [(intent, str(tid)) for i in small for intent, tid in zip(records[i]["intents"],
-                                                                         records[i]["task_ids"], strict=True)]
+    expected = [
+        (intent, str(tid))
+        for i in small
+        for intent, tid in zip(records[i]["intents"], records[i]["task_ids"], strict=True)
+    ]
     assert [(j["objective"], j["task_id"]) for j in accepted] == expected
     assert queued_messages(queue) == len(expected)
 

@@ -35,8 +35,14 @@ def free_port() -> int:
 
 
 def test_db_upgrade_migrates_the_configured_database(empty_pg_url: str) -> None:
-    done = subprocess.run([*CLI, "db", "upgrade"], cwd=ROOT, env=env_for(empty_pg_url), capture_output=True,
-                          text=True, timeout=60)
+    done = subprocess.run(
+        [*CLI, "db", "upgrade"],
+        cwd=ROOT,
+        env=env_for(empty_pg_url),
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert done.returncode == 0, done.stderr
     assert "database at revision head" in done.stdout
     engine = make_engine(empty_pg_url)
@@ -48,8 +54,13 @@ def test_db_upgrade_migrates_the_configured_database(empty_pg_url: str) -> None:
 def test_serve_search_answers_health_and_requires_the_token(pg_url: str) -> None:
     port = free_port()
     env = env_for(pg_url, WEBSYNTH_SEARCH__AUTH_TOKEN="cli-secret")
-    proc = subprocess.Popen([*CLI, "serve", "search", "--port", str(port)], cwd=ROOT, env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(
+        [*CLI, "serve", "search", "--port", str(port)],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
     try:
         deadline = time.monotonic() + 30
         while True:
@@ -77,8 +88,13 @@ def test_worker_command_consumes_the_queue_and_records_a_broken_job_as_failed(pg
         s.add(job)
     enqueue_job(make_celery(settings), queue)(job.id)
     env = env_for(pg_url, WEBSYNTH_SEARCH__QUEUE=queue)
-    proc = subprocess.Popen([*CLI, "worker", "--pool", "solo"], cwd=ROOT, env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
+    proc = subprocess.Popen(
+        [*CLI, "worker", "--pool", "solo"],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.STDOUT,
+    )
     try:
         deadline = time.monotonic() + 60
         while True:

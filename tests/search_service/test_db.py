@@ -70,8 +70,15 @@ def test_node_index_is_unique_per_job_and_parents_must_exist(sessions) -> None:
 
 def test_transition_content_hash_is_unique_and_seen_count_defaults_to_one(sessions) -> None:
     def transition(run_id: str) -> Transition:
-        return Transition(run_id=run_id, episode_index=0, step_index=0, observation_before="a",
-                          action="click [1]", observation_after="b", content_hash="h" * 64)
+        return Transition(
+            run_id=run_id,
+            episode_index=0,
+            step_index=0,
+            observation_before="a",
+            action="click [1]",
+            observation_after="b",
+            content_hash="h" * 64,
+        )
 
     with transaction(sessions) as s:
         s.add(CollectionRun(id="r", seed=1))

@@ -17,8 +17,14 @@ from tests.search_service.scripted_site import GOAL_URL, OBJECTIVE, PRODUCT_URL,
 def test_rest_job_completes_with_tree_in_postgres_cache_hits_and_sft_export(make_stack, site: Site) -> None:
     stack = make_stack(Script(site))
     stack.start_worker()
-    job = stack.submit(objective=OBJECTIVE, start_url=site.root_url, observation=site.root_page,
-                       iterations=10, seed=7, task_id="task-1")
+    job = stack.submit(
+        objective=OBJECTIVE,
+        start_url=site.root_url,
+        observation=site.root_page,
+        iterations=10,
+        seed=7,
+        task_id="task-1",
+    )
     assert job["status"] == "queued"
 
     done = stack.wait(job["id"])

@@ -35,12 +35,25 @@ def new_job(sessions, site: Site) -> str:
 
 def one_iteration(store: JobStore, claim: ClaimedJob, iteration: int = 0) -> IterationWrite:
     tree = store.load_tree(claim.id, claim.objective)
-    child = tree.add_child(0, action="click [12]", observation="[1] RootWebArea 'x'", url="http://x/",
-                           score=3, reward_value=0.5, value=0.5, visits=1)
+    child = tree.add_child(
+        0,
+        action="click [12]",
+        observation="[1] RootWebArea 'x'",
+        url="http://x/",
+        score=3,
+        reward_value=0.5,
+        value=0.5,
+        visits=1,
+    )
     root = tree.root
     root.visits, root.value, root.expanded = 1, 0.5, True
-    report = IterationReport(iteration=iteration, selected=0, new_nodes=[child], updated_nodes=[root],
-                             usage=Usage(prompt_tokens=10, calls=1))
+    report = IterationReport(
+        iteration=iteration,
+        selected=0,
+        new_nodes=[child],
+        updated_nodes=[root],
+        usage=Usage(prompt_tokens=10, calls=1),
+    )
     return IterationWrite(report, len(tree), 0.5, 1.0, [CallRecord("policy", prompt_tokens=10)])
 
 
@@ -114,8 +127,11 @@ def test_runner_without_celery_on_sqlite_with_in_process_roles(tmp_path: Path, s
         cache_factory=lambda claim: MemoryPageCache(world_model_id="scripted", job_id=claim.id),
     )  # fmt: skip
     service = JobService(sessions, settings, enqueue=lambda _job_id: None)
-    job = service.submit(JobCreate(objective=OBJECTIVE, start_url=site.root_url, observation=site.root_page,
-                                   iterations=6, seed=2))
+    job = service.submit(
+        JobCreate(
+            objective=OBJECTIVE, start_url=site.root_url, observation=site.root_page, iterations=6, seed=2
+        )
+    )
     result = asyncio.run(run_job(job.id, env))
     assert (result.status, result.stop_reason, result.iterations_run) == ("succeeded", "iterations", 6)
     detail = service.get(job.id)

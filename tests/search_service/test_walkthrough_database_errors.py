@@ -44,7 +44,9 @@ def test_the_api_over_a_missing_database_answers_503_with_the_reason() -> None:
     url = _missing_db_url()
     with _api(url) as client:
         listed = client.get("/v1/jobs")
-        submitted = client.post("/v1/jobs", json={"objective": "o", "observation": PAGE, "start_url": "http://x/"})
+        submitted = client.post(
+            "/v1/jobs", json={"objective": "o", "observation": PAGE, "start_url": "http://x/"}
+        )
     for answer in (listed, submitted):
         assert answer.status_code == 503, answer.text
         assert answer.json()["kind"] == "unavailable"

@@ -24,8 +24,13 @@ def test_sigkilled_worker_mid_iteration_job_resumes_with_the_identical_tree(make
     script = Script(site, hold_policy_call=4)  # the 4th expansion blocks until released
     stack = make_stack(script)
     first = stack.start_worker()
-    task = {"objective": OBJECTIVE, "start_url": site.root_url, "observation": site.root_page,
-            "iterations": 8, "seed": 11}
+    task = {
+        "objective": OBJECTIVE,
+        "start_url": site.root_url,
+        "observation": site.root_page,
+        "iterations": 8,
+        "seed": 11,
+    }
     job_id = stack.submit(**task)["id"]
 
     assert script.held.wait(60), first.log()[-3000:]
@@ -62,8 +67,12 @@ def test_cancel_stops_a_running_job_after_its_iteration_and_a_queued_job_never_s
 ) -> None:
     script = Script(site, hold_policy_call=2)
     stack = make_stack(script)
-    task = {"objective": OBJECTIVE, "start_url": site.root_url, "observation": site.root_page,
-            "iterations": 30}
+    task = {
+        "objective": OBJECTIVE,
+        "start_url": site.root_url,
+        "observation": site.root_page,
+        "iterations": 30,
+    }
     queued = stack.submit(**task)["id"]
     cancelled = stack.api.post(f"/v1/jobs/{queued}/cancel").json()
     assert (cancelled["status"], cancelled["stop_reason"]) == ("cancelled", "cancelled")
@@ -92,8 +101,9 @@ def test_cancel_stops_a_running_job_after_its_iteration_and_a_queued_job_never_s
 def test_failing_model_calls_are_recorded_and_a_broken_job_fails_without_taking_the_worker_down(
     make_stack, site: Site
 ) -> None:
-    orders, p418 = next(u for u in site.pages if u.endswith("/sales/order/")), next(
-        u for u in site.pages if u.endswith("/id/418/")
+    orders, p418 = (
+        next(u for u in site.pages if u.endswith("/sales/order/")),
+        next(u for u in site.pages if u.endswith("/id/418/")),
     )
     # The world model writes prose instead of a page for the orders grid; the reward backend is
     # down for product 418.
@@ -102,8 +112,9 @@ def test_failing_model_calls_are_recorded_and_a_broken_job_fails_without_taking_
         broken = Job(objective=OBJECTIVE, start_observation=site.root_page, settings={"k": 0})
         s.add(broken)
     enqueue_job(make_celery(stack.settings), stack.settings.search.queue)(broken.id)
-    job_id = stack.submit(objective=OBJECTIVE, start_url=site.root_url, observation=site.root_page,
-                          iterations=12, seed=3)["id"]
+    job_id = stack.submit(
+        objective=OBJECTIVE, start_url=site.root_url, observation=site.root_page, iterations=12, seed=3
+    )["id"]
     stack.start_worker()
 
     failed = stack.wait(broken.id)
