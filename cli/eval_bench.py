@@ -230,6 +230,7 @@ async def _run_fidelity(
         ) as progress:
             for name, predictor in runs:
                 bar = progress.add_task(f"{name}", total=len(transitions))
+                meter.reset()  # each run's own calls (the scorer is shared)
                 report = await evaluate_fidelity(
                     transitions,
                     predictor,
@@ -241,7 +242,7 @@ async def _run_fidelity(
                     rank=(lambda t: t.source.startswith(rank_only)) if rank_only else None,
                     on_result=lambda r, bar=bar, name=name: _advance(console, progress, bar, name, r),
                 )
-                report.calls = dict(meter.calls)
+                report.calls = meter.to_dict()
                 reports.append(report)
     return reports
 

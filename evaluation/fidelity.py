@@ -276,7 +276,7 @@ class FidelityReport:
     world_model: str
     reward_model: str | None
     results: list[TransitionResult] = field(default_factory=list)
-    calls: dict[str, int] = field(default_factory=dict)
+    calls: dict[str, Any] = field(default_factory=dict)  # model calls, failures, tokens by role
 
     def summary(self) -> dict[str, Any]:
         n = len(self.results)
@@ -429,7 +429,4 @@ async def evaluate_fidelity(
         report.results.append(result)
         if on_result is not None:
             on_result(result)
-    meter = getattr(predictor, "meter", None) or getattr(scorer, "meter", None)
-    if meter is not None:
-        report.calls = dict(meter.calls)
     return report

@@ -51,6 +51,13 @@ class Meter:
             self.prompt_tokens += usage.prompt_tokens
             self.completion_tokens += usage.completion_tokens
 
+    def reset(self) -> None:
+        self.calls, self.failures = {}, {}
+        self.prompt_tokens = self.completion_tokens = 0
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"calls": dict(self.calls), "failures": dict(self.failures), "tokens": self.total_tokens}
+
     @property
     def total_calls(self) -> int:
         return sum(self.calls.values())
