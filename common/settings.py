@@ -7,10 +7,11 @@ A ``.env`` file in the working directory is read too. Defaults run everything on
 
 from __future__ import annotations
 
+import os
 from functools import lru_cache
 from typing import Literal
 
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, Field, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 BackendName = Literal["openai", "vllm", "transformers", "scripted"]
@@ -131,8 +132,10 @@ class WebArenaSettings(BaseModel):
     """Where a WebArena deployment lives, and how its tasks are judged (evaluation/webarena).
 
     Each site is the base URL that replaces its placeholder in the task configs
-    (``__SHOPPING__`` -> ``shopping``, ...), e.g. ``WEBSYNTH_WEBARENA__SHOPPING=http://host:7770``.
-    A task naming a site that is not set is refused with the variable to set.
+    (``__SHOPPING__`` -> ``shopping``, ...), e.g. ``WEBSYNTH_WEBARENA__SHOPPING=http://host:7770``;
+    a site left unset takes WebArena's own variable (``SHOPPING``, ``SHOPPING_ADMIN``, ...), which
+    ``websynth capture`` reads too. A task naming a site set in neither is refused with the
+    variable to set.
     """
 
     shopping: str | None = None  # __SHOPPING__ (OneStopShop, port 7770 in WebArena's setup)
@@ -159,6 +162,13 @@ class WebArenaSettings(BaseModel):
     shopping_admin_password: str = "admin1234"
     # seconds to wait on a program_html target page after it loads (upstream sleeps 3)
     settle_s: float = 3.0
+
+    @model_validator(mode="after")
+    def _webarena_variables(self) -> WebArenaSettings:
+        for site in ("shopping", "shopping_admin", "reddit", "gitlab", "wikipedia", "map", "homepage"):
+            if not getattr(self, site) and os.environ.get(site.upper()):
+                setattr(self, site, os.environ[site.upper()])
+        return self
 
 
 class Settings(BaseSettings):

@@ -1,11 +1,11 @@
 """WebArena configs as tasks of the evaluation harness (``evaluation.task``'s EvalTask / EvalSuite).
 
-A task opens its start URL(s) in a fresh browser context (one tab per ``" |AND| "`` part, the
-first current, as WebArena's ``envs.py`` does), logged in with the site's storage state when the
-config names one (``./.auth/<site>_state.json`` is looked up in ``settings.webarena.auth_dir``);
-the environment never ends an episode by itself; the verdict is the evaluators' score on the
-final page, a success only at 1.0 (WebArena counts a task solved when the product of its
-evaluators is 1).
+A task opens its start URL(s) in a fresh browser context with ``browser_env.capture`` (one tab
+per ``" |AND| "`` part, the first current, as WebArena's ``envs.py`` does; an HTTP error page is a
+start failure), logged in with the site's storage state when the config names one
+(``./.auth/<site>_state.json`` is looked up in ``settings.webarena.auth_dir``). The environment
+never ends an episode by itself; the verdict is the evaluators' score on the final page, a
+success only at 1.0 (WebArena counts a task solved when the product of its evaluators is 1).
 
 Suites ``webarena`` (``settings.webarena.test_file``) and ``webarena-lite`` (``lite_file``) list
 every task of their file whose sites are all configured as one problem (seed 0: WebArena tasks
@@ -56,18 +56,17 @@ class WebArenaTask:
         return path
 
     def start(self, env: BrowserEnv, seed: int) -> TaskStart:
+        """The start page(s) as ``websynth capture`` takes them (one tab per ``|AND|`` URL)."""
+        from browser_env.capture import TAB_SEPARATOR, capture_start_page
+
         del seed  # WebArena tasks have no seed: each starts from the deployment's state
         if not self.config.start_urls:
             raise ConfigError(f"task {self.task_id} has no start_url")
-        first, *others = self.config.start_urls
-        snapshot = env.reset(first, storage_state=self.storage_state())
-        for url in others:
-            for action in ("new_tab", f"goto [{url}]"):
-                result = env.step(action)
-                if not result.ok:
-                    raise RuntimeError(f"task {self.task_id}: cannot open start tab {url}: {result.error}")
-        if others:
-            snapshot = env.step("tab_focus [0]").snapshot
+        capture_start_page(
+            env, TAB_SEPARATOR.join(self.config.start_urls), storage_state=self.storage_state()
+        )
+        snapshot = env.last_snapshot
+        assert snapshot is not None  # capture_start_page observed the page
         return TaskStart(objective=self.config.intent, snapshot=snapshot)
 
     def ended(self, env: BrowserEnv, step: StepResult) -> bool:

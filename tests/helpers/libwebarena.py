@@ -18,7 +18,16 @@ UNREACHABLE = "http://127.0.0.1:9"
 
 
 def upstream(module: str) -> ModuleType:
-    """``webarena.<module>`` from libwebarena, importable offline."""
-    for name in SITE_VARIABLES:
-        os.environ.setdefault(name, UNREACHABLE)
-    return importlib.import_module(f"webarena.{module}")
+    """``webarena.<module>`` from libwebarena, importable offline.
+
+    The variables set for the import are removed again: upstream reads them once, and this
+    project's own code (``websynth capture``, settings.webarena) reads the same names.
+    """
+    added = [name for name in SITE_VARIABLES if name not in os.environ]
+    for name in added:
+        os.environ[name] = UNREACHABLE
+    try:
+        return importlib.import_module(f"webarena.{module}")
+    finally:
+        for name in added:
+            del os.environ[name]

@@ -165,3 +165,11 @@ def test_a_fuzzy_task_without_a_judge_model_names_the_setting() -> None:
     episode = Episode("webarena", "7", 0, 0, "Who?", "http://x", answer="Emma")
     with pytest.raises(ConfigError, match="WEBSYNTH_WEBARENA__JUDGE__BACKEND"):
         suite.task("7").evaluate(NoPage(), episode)  # type: ignore[arg-type]
+
+
+def test_webarenas_own_site_variables_fill_unset_sites(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("GITLAB", "http://gitlab.example:8023")
+    monkeypatch.setenv("SHOPPING", "http://shop.example:7770")
+    settings = WebArenaSettings(shopping="http://mine:7770")
+    assert settings.gitlab == "http://gitlab.example:8023"  # as `websynth capture` reads it
+    assert settings.shopping == "http://mine:7770"  # WEBSYNTH_WEBARENA__SHOPPING wins
