@@ -383,19 +383,13 @@ def baselines_command(
     config = MCTSConfig.from_settings(
         settings.search, iterations=iterations, max_depth=max_depth, k=k, seed=seed
     )
-    role_sets: list[Any] = []
-
-    def make_models(meter: Any) -> Any:
-        roles = roles_from_settings(settings, meter=meter)
-        role_sets.append(roles)
-        return roles.models()
 
     async def run() -> list[Any]:
+        roles = roles_from_settings(settings)  # built once: each method counts its calls on its own meter
         try:
-            return await compare(task, make_models, config)
+            return await compare(task, roles.models, config)
         finally:
-            for roles in role_sets:
-                await roles.aclose()
+            await roles.aclose()
 
     with console.status(f"WebMCTS ({iterations} iterations), then greedy and best-of-N on its budget"):
         try:

@@ -207,15 +207,15 @@ class RoleSet:
     meter: Meter
     backends: list[object] = field(default_factory=list)
 
-    def models(self) -> Models:
-        """The roles as the search's interfaces, counted in ``meter`` (all three roles needed)."""
+    def models(self, meter: Meter | None = None) -> Models:
+        """The roles as the search's interfaces, counted in ``meter`` (default: the set's own)."""
         return metered(
             Models(
                 proposer=RoleProposer(self.policy.propose),  # type: ignore[union-attr]
                 predictor=RolePredictor(self.world_model.predict),  # type: ignore[union-attr]
                 scorer=RoleScorer(self.reward.score),  # type: ignore[union-attr]
             ),
-            self.meter,
+            meter or self.meter,
         )
 
     async def aclose(self) -> None:
