@@ -112,6 +112,21 @@ class LocalLLMSettings(BaseModel):
     threads: int | None = Field(None, ge=1)  # torch CPU threads (default: torch's own choice)
 
 
+class EvalSettings(BaseModel):
+    """The evaluation harness: its Celery queue, early-stop rules and where traces go."""
+
+    queue: str = "websynth.evaluation"  # its own queue, so evaluation workers scale apart from search
+    # JSONL traces, one file per episode under <trace_dir>/<run id>/; default <output_dir>/eval
+    trace_dir: str | None = None
+    max_steps: int | None = None  # the step budget; default: the suite's own
+    # WebArena's run.py defaults: stop after this many consecutive steps without a valid action,
+    # and after the same action this many times in a row (a type action: this many in the episode)
+    parsing_failure_threshold: int = 3
+    repeating_action_threshold: int = 3
+    max_attempts: int = 3  # deliveries of one episode before it is stored as an error
+    policy_timeout_s: float = 300.0  # one policy call over HTTP
+
+
 class Settings(BaseSettings):
     model_config = SettingsConfigDict(
         env_prefix="WEBSYNTH_", env_nested_delimiter="__", env_file=".env", extra="ignore"
@@ -129,6 +144,7 @@ class Settings(BaseSettings):
     reward: RewardSettings = Field(default_factory=RewardSettings)
     search: SearchSettings = Field(default_factory=SearchSettings)
     local_llm: LocalLLMSettings = Field(default_factory=LocalLLMSettings)
+    eval: EvalSettings = Field(default_factory=EvalSettings)
 
 
 @lru_cache(maxsize=1)
