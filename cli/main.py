@@ -5,6 +5,7 @@ from __future__ import annotations
 import typer
 
 from cli import capture, client, collect, demo, ops, serve
+from cli import eval as eval_cli
 
 app = typer.Typer(
     name="websynth",
@@ -21,6 +22,7 @@ client.register(app)
 collect.register(app)
 capture.register(app)
 demo.register(app)
+eval_cli.register(app)
 
 if __name__ == "__main__":
     app()

@@ -20,6 +20,7 @@ from common.db import make_engine, session_factory
 from common.db.errors import database_problem
 from common.schemas import ErrorBody
 from common.settings import Settings, get_settings
+from evaluation.api import evaluation_router
 from services.http import (
     ApiError,
     BodySizeLimitMiddleware,
@@ -104,6 +105,7 @@ def create_app(settings: Settings | None = None, service: JobService | None = No
         return error_response(503, problem, "unavailable")
 
     auth = [Depends(bearer_auth(settings.search.auth_token))]
+    app.include_router(evaluation_router(service.sessions), dependencies=auth)
 
     @app.get("/healthz", tags=["ops"])
     def healthz() -> dict[str, str]:
