@@ -3,6 +3,8 @@
 #   docker build -t websynthesis .                  core: services, worker, API, scripted demo
 #   docker build -t websynthesis-local --target local .   + torch (CPU) and transformers, for
 #                                                   `websynth serve openai` over a local checkpoint
+#   docker build -t websynthesis-eval --target eval .     + Chromium, Playwright, MiniWoB++ and the
+#                                                   plots, for `websynth eval worker`
 #
 # The source stays in /app and is installed in editable mode: the migrations (migrations/,
 # alembic.ini) are found beside the code, which a plain site-packages install would leave behind.
@@ -22,6 +24,7 @@ COPY example_site ./example_site
 COPY migrations ./migrations
 COPY browser_env ./browser_env
 COPY collection ./collection
+COPY evaluation ./evaluation
 RUN pip install -e . \
     && useradd --create-home --uid 10001 websynth \
     && mkdir -p /data/out \
@@ -37,4 +40,15 @@ ARG TORCH_VERSION=2.13.0
 USER root
 RUN pip install "torch==${TORCH_VERSION}" --index-url https://download.pytorch.org/whl/cpu \
     && pip install -e "/app[local]"
+USER websynth
+
+# The evaluation worker's image: the local image plus the browser and eval extras and Debian's
+# Chromium, which Playwright drives by path (`playwright install` would need the internet).
+FROM local AS eval
+USER root
+RUN apt-get update \
+    && DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends chromium \
+    && rm -rf /var/lib/apt/lists/* \
+    && pip install -e "/app[local,browser,eval]"
+ENV WEBSYNTH_CHROMIUM=/usr/bin/chromium
 USER websynth

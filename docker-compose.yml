@@ -216,6 +216,25 @@ services:
       reward:
         condition: service_healthy
 
+  # evaluation episodes in headless Chromium, on their own queue (WEBSYNTH_EVAL__QUEUE) so they
+  # scale apart from the search workers: `--scale eval-worker=N`; one browser per process
+  eval-worker:
+    <<: *app
+    image: ${EVAL_IMAGE:-websynthesis-eval:latest}
+    build:
+      context: .
+      target: eval
+    command: ["websynth", "eval", "worker", "--concurrency", "${EVAL_WORKER_CONCURRENCY:-1}"]
+    stop_signal: SIGTERM
+    stop_grace_period: 120s
+    depends_on:
+      migrate:
+        condition: service_completed_successfully
+      postgres:
+        condition: service_healthy
+      rabbitmq:
+        condition: service_healthy
+
   policy:
     <<: *model-service
     command: ["websynth", "serve", "policy"]

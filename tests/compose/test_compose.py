@@ -25,7 +25,7 @@ from common.settings import Settings
 from services.search.api import create_app
 
 ROOT = Path(__file__).resolve().parents[2]
-APP_SERVICES = ("migrate", "search", "worker", "policy", "world-model", "reward", "local-llm")
+APP_SERVICES = ("migrate", "search", "worker", "eval-worker", "policy", "world-model", "reward", "local-llm")
 MODEL_SERVICES = ("policy", "world-model", "reward")
 # the secrets the documented set-up command generates, and who may hold each
 GENERATED = {
@@ -152,6 +152,19 @@ def test_the_worker_can_scale(resolved: dict) -> None:
     worker = resolved["services"]["worker"]
     assert "container_name" not in worker
     assert "ports" not in worker
+    assert worker["command"][:2] == ["websynth", "worker"]
+
+
+def test_evaluation_workers_scale_apart_from_the_search_workers(resolved: dict, project: Path) -> None:
+    """Their own service, image (Chromium inside) and queue, so `--scale eval-worker=N` is independent."""
+    evaluator, worker = resolved["services"]["eval-worker"], resolved["services"]["worker"]
+    assert "container_name" not in evaluator and "ports" not in evaluator
+    assert evaluator["command"][:3] == ["websynth", "eval", "worker"]
+    assert evaluator["build"]["target"] == "eval"
+    assert evaluator["depends_on"]["migrate"]["condition"] == "service_completed_successfully"
+    settings = Settings(_env_file=project / ".env")
+    assert settings.eval.queue != settings.search.queue
+    assert "FROM local AS eval" in (ROOT / "Dockerfile").read_text()
     assert worker["command"][:2] == ["websynth", "worker"]
 
 
