@@ -2,8 +2,8 @@
 
 Each episode is one task on the evaluation queue (``settings.eval.queue``), apart from the search
 queue, so compose scales evaluation workers on their own. The app reads no settings at import:
-its configuration is filled in when Celery first reads it (``on_configure``), from
-``WEBSYNTH_*`` then, and ``make_eval_celery(settings)`` builds a sender for given settings.
+its configuration is a promise Celery evaluates when it first reads it (``add_defaults``),
+from ``WEBSYNTH_*`` then, and ``make_eval_celery(settings)`` builds a sender for given settings.
 
 Delivery is at least once and an episode is safe to deliver twice: ``acks_late`` with
 ``reject_on_worker_lost`` puts a killed worker's episode back on the queue (RabbitMQ returns it
@@ -34,8 +34,8 @@ TASK_NAME = "websynth.evaluation.run_episode"
 RETRY_DELAY_S = 10
 
 
-def configure(app: Celery, settings: Settings) -> None:
-    app.conf.update(
+def celery_config(settings: Settings) -> dict[str, Any]:
+    return dict(
         broker_url=settings.broker_url,
         task_acks_late=True,
         task_reject_on_worker_lost=True,
@@ -53,16 +53,13 @@ def configure(app: Celery, settings: Settings) -> None:
 def make_eval_celery(settings: Settings) -> Celery:
     """A Celery app for ``settings`` (the CLI sends episodes with one)."""
     app = Celery("websynth-evaluation", set_as_current=False)
-    configure(app, settings)
+    app.conf.update(celery_config(settings))
     return app
 
 
 app = Celery("websynth-evaluation")
-
-
-@app.on_configure.connect
-def _configure_from_env(sender: Celery, **_: Any) -> None:
-    configure(sender, get_settings())
+# A promise: evaluated when Celery first reads the configuration (a bad setting fails then, loudly).
+app.add_defaults(lambda: celery_config(get_settings()))
 
 
 _executor: Any = None

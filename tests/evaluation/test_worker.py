@@ -134,3 +134,29 @@ def test_a_killed_worker_episode_is_redelivered_and_every_episode_is_stored_once
     assert all(Path(e.trace_path).is_file() for e in episodes)
     # three policy calls per stored episode, and at least one more in the episode the kill cut short
     assert len(list(markers.iterdir())) >= 7
+
+
+def test_the_app_reads_no_settings_until_celery_needs_them(settings: Settings) -> None:
+    """Importing the worker module with broken settings works; the settings are read on first use."""
+    code = (
+        "import evaluation.worker as w\n"
+        "print('imported')\n"
+        "try:\n"
+        "    w.app.conf.broker_url\n"
+        "except Exception as exc:\n"
+        "    print('configured on first use:', type(exc).__name__)\n"
+    )
+    env = {k: v for k, v in os.environ.items() if not k.startswith("WEBSYNTH_")}
+    env.update(PYTHONPATH=str(ROOT), WEBSYNTH_EVAL__MAX_STEPS="many")
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True)
+    assert out.stdout.splitlines() == ["imported", "configured on first use: ValidationError"], out.stderr
+    env["WEBSYNTH_EVAL__MAX_STEPS"] = "12"
+    env["WEBSYNTH_EVAL__QUEUE"] = "q.from.env"
+    code = "import evaluation.worker as w; print(w.app.conf.task_default_queue, w.app.conf.task_acks_late)"
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True)
+    assert out.stdout.split() == ["q.from.env", "True"], out.stderr
+    sender = make_eval_celery(settings)
+    assert (
+        sender.conf.task_default_queue == "websynth.evaluation"
+        and sender.conf.worker_prefetch_multiplier == 1
+    )
