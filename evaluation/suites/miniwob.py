@@ -199,10 +199,24 @@ class MiniWoBEvalTask:
         snapshot = self._episode.reset(seed)
         return TaskStart(objective=self._episode.utterance, snapshot=snapshot)
 
+    def _left(self, env: BrowserEnv) -> str | None:
+        """Where the page went if it is no longer the task's (``go_back``, a link off the task)."""
+        episode = self._current(env)
+        url = env.page.url
+        if url.split("#")[0].split("?")[0] != episode.url:
+            return url
+        if not env.page.evaluate("() => typeof WOB_DONE_GLOBAL !== 'undefined'"):
+            return url
+        return None
+
     def ended(self, env: BrowserEnv, step: StepResult) -> bool:
-        return self._current(env).reward().done
+        """Done when the task says so, and when the agent left the task's page (no way back in)."""
+        return self._left(env) is not None or self._current(env).reward().done
 
     def evaluate(self, env: BrowserEnv, episode: Episode) -> Verdict:
+        left = self._left(env)
+        if left is not None:
+            return Verdict(score=0.0, success=False, reason=f"the agent left the task page (to {left})")
         reward = self._current(env).reward()
         success = reward.done and reward.raw_reward == 1.0
         if success:

@@ -29,6 +29,11 @@ def scroll_forever(messages: list[Message], *, n: int, seed: int | None, tempera
     return [SCROLL] * n
 
 
+def go_back(messages: list[Message], *, n: int, seed: int | None, temperature: float) -> list[str]:
+    """Leave the page the episode started on."""
+    return ["Let's think step-by-step. In summary, the next action I will perform is ```go_back```"] * n
+
+
 def slow_scroll(messages: list[Message], *, n: int, seed: int | None, temperature: float) -> list[str]:
     """``scroll_forever``, announcing each call in a marker file and taking a second over it, so a
     test can kill the worker while an episode is being played."""

@@ -111,3 +111,16 @@ def test_a_policy_that_never_acts_earns_nothing(played) -> None:
     assert episode.stop_reason is StopReason.PARSE_FAILURES
     assert not episode.success and episode.verdict.details["raw_reward"] == 0.0
     assert "did not end" in episode.verdict.reason
+
+
+@pytest.mark.browser
+def test_leaving_the_task_page_ends_the_episode_as_a_failure(played) -> None:
+    """MiniWoB has no way back to a task left by go_back: the episode ends, failed, and the next one
+    starts on a fresh page."""
+    agent = PolicyAgent(ScriptedBackend(scripts.go_back), evaluation_policy_settings())
+    episode = played("click-option", HELDOUT_SEEDS[0], agent)
+    assert episode.stop_reason is StopReason.ENDED and len(episode.steps) == 1
+    assert not episode.success and "left the task page" in episode.verdict.reason
+    assert episode.error is None
+    again = played("click-option", HELDOUT_SEEDS[0], ScriptedMiniWoBOracle())
+    assert again.success
