@@ -59,6 +59,10 @@ x-settings: &settings
   WEBSYNTH_LOCAL_LLM__MAX_CONCURRENCY:
   WEBSYNTH_LOCAL_LLM__MAX_QUEUE:
   WEBSYNTH_LOCAL_LLM__THREADS:
+  WEBSYNTH_EVAL__QUEUE:
+  WEBSYNTH_EVAL__TRACE_DIR:
+  WEBSYNTH_EVAL__PARSING_FAILURE_THRESHOLD:
+  WEBSYNTH_EVAL__REPEATING_ACTION_THRESHOLD:
 
 # The URLs that carry a password, built here from .env's parts; only the containers that connect
 # get them. The passwords go into URLs: letters and digits only (the generated ones are hex).
@@ -225,6 +229,12 @@ services:
       context: .
       target: eval
     command: ["websynth", "eval", "worker", "--concurrency", "${EVAL_WORKER_CONCURRENCY:-1}"]
+    environment:
+      <<: *settings
+      WEBSYNTH_DATABASE_URL: *database-url
+      WEBSYNTH_BROKER_URL: *broker-url
+      # a run may ask the policy service (websynth eval run --policy-url): its token
+      WEBSYNTH_POLICY__AUTH_TOKEN:
     stop_signal: SIGTERM
     stop_grace_period: 120s
     depends_on:

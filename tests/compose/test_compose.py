@@ -29,17 +29,19 @@ APP_SERVICES = ("migrate", "search", "worker", "eval-worker", "policy", "world-m
 MODEL_SERVICES = ("policy", "world-model", "reward")
 # the secrets the documented set-up command generates, and who may hold each
 GENERATED = {
-    "POSTGRES_PASSWORD": {"postgres", "migrate", "search", "worker"},
-    "RABBITMQ_DEFAULT_PASS": {"rabbitmq", "search", "worker"},
+    "POSTGRES_PASSWORD": {"postgres", "migrate", "search", "worker", "eval-worker"},
+    "RABBITMQ_DEFAULT_PASS": {"rabbitmq", "search", "worker", "eval-worker"},
     "REDIS_PASSWORD": {"redis", "search", "worker"},
     "WEBSYNTH_SEARCH__AUTH_TOKEN": {"search"},
 }
-# optional secrets (commented out in .env.example): a model service's token and API key
+# optional secrets (commented out in .env.example): a model service's token and API key; the
+# evaluation worker may ask the policy service
 OPTIONAL = {
     f"WEBSYNTH_{section}__{name}": {role, "worker"} if name == "AUTH_TOKEN" else {role}
     for role, section in zip(MODEL_SERVICES, ("POLICY", "WORLD_MODEL", "REWARD"), strict=True)
     for name in ("AUTH_TOKEN", "LLM__API_KEY")
 }
+OPTIONAL["WEBSYNTH_POLICY__AUTH_TOKEN"] |= {"eval-worker"}
 SECRET_NAME = re.compile(r"PASSWORD|_PASS$|TOKEN$|API_KEY$|SECRET")
 
 
