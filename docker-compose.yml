@@ -73,6 +73,10 @@ x-settings: &settings
   WEBSYNTH_WEBARENA__JUDGE__BACKEND:
   WEBSYNTH_WEBARENA__JUDGE__MODEL:
   WEBSYNTH_WEBARENA__JUDGE__BASE_URL:
+  WEBSYNTH_EVAL__QUEUE:
+  WEBSYNTH_EVAL__TRACE_DIR:
+  WEBSYNTH_EVAL__PARSING_FAILURE_THRESHOLD:
+  WEBSYNTH_EVAL__REPEATING_ACTION_THRESHOLD:
 
 # The URLs that carry a password, built here from .env's parts; only the containers that connect
 # get them. The passwords go into URLs: letters and digits only (the generated ones are hex).
@@ -228,6 +232,31 @@ services:
       world-model:
         condition: service_healthy
       reward:
+        condition: service_healthy
+
+  # evaluation episodes in headless Chromium, on their own queue (WEBSYNTH_EVAL__QUEUE) so they
+  # scale apart from the search workers: `--scale eval-worker=N`; one browser per process
+  eval-worker:
+    <<: *app
+    image: ${EVAL_IMAGE:-websynthesis-eval:latest}
+    build:
+      context: .
+      target: eval
+    command: ["websynth", "eval", "worker", "--concurrency", "${EVAL_WORKER_CONCURRENCY:-1}"]
+    environment:
+      <<: *settings
+      WEBSYNTH_DATABASE_URL: *database-url
+      WEBSYNTH_BROKER_URL: *broker-url
+      # a run may ask the policy service (websynth eval run --policy-url): its token
+      WEBSYNTH_POLICY__AUTH_TOKEN:
+    stop_signal: SIGTERM
+    stop_grace_period: 120s
+    depends_on:
+      migrate:
+        condition: service_completed_successfully
+      postgres:
+        condition: service_healthy
+      rabbitmq:
         condition: service_healthy
 
   policy:

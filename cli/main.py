@@ -5,6 +5,7 @@ from __future__ import annotations
 import typer
 
 from cli import capture, client, collect, demo, eval_bench, ops, serve
+from cli import eval as eval_cli
 
 app = typer.Typer(
     name="websynth",
@@ -14,19 +15,14 @@ app = typer.Typer(
 )
 serve_app = typer.Typer(help="Start a service (model services, search API, local OpenAI-compatible server).")
 app.add_typer(serve_app, name="serve")
-# Temporary: the `eval` group belongs to cli/eval.py (the evaluation harness's commands); until it
-# is on main, the fidelity and baseline commands register into this one. On merge, call
-# eval_bench.register(...) with that module's sub-app instead and drop these lines.
-eval_app = typer.Typer(help="Evaluate: world-model fidelity, equal-budget synthesis baselines.")
-app.add_typer(eval_app, name="eval")
-eval_bench.register(eval_app)
-
 serve.register(serve_app)
 ops.register(app, serve_app)
 client.register(app)
 collect.register(app)
 capture.register(app)
 demo.register(app)
+eval_cli.register(app)
+eval_bench.register(eval_cli.eval_app)
 
 if __name__ == "__main__":
     app()
