@@ -6,10 +6,15 @@ server, vLLM in process, a local transformers checkpoint or a script) is a setti
 
 from __future__ import annotations
 
+import base64
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
-Message = dict[str, str]
+# {"role": "system"|"user"|"assistant", "content": str | list of parts}. A part is OpenAI's
+# {"type": "text", "text": ...} or {"type": "image_url", "image_url": {"url": ...}}: a multimodal
+# teacher sees a page's screenshot beside its text. Only the openai backend passes parts on (and
+# the scripted one reads them); the local backends are text-only and refuse a message with an image.
+Message = dict[str, Any]
 
 
 class LLMError(RuntimeError):
@@ -105,23 +110,88 @@ class LLMBackend(Protocol):
     async def aclose(self) -> None: ...
 
 
+def image_part(png: bytes) -> dict[str, Any]:
+    """An OpenAI ``image_url`` content part holding a PNG screenshot as a data URL."""
+    url = "data:image/png;base64," + base64.b64encode(png).decode("ascii")
+    return {"type": "image_url", "image_url": {"url": url}}
+
+
+def with_image(message: Message, *pngs: bytes) -> Message:
+    """``message`` with its text as a text part followed by one image part per PNG."""
+    return {**message, "content": [{"type": "text", "text": message_text(message)}, *map(image_part, pngs)]}
+
+
+def message_text(message: Message) -> str:
+    """The text of a message: its content, or its text parts joined by newlines."""
+    content = message["content"]
+    if isinstance(content, str):
+        return content
+    return "\n".join(part["text"] for part in content if part.get("type") == "text")
+
+
+def image_count(messages: list[Message]) -> int:
+    return sum(
+        1
+        for m in messages
+        if isinstance(m.get("content"), list)
+        for part in m["content"]
+        if part.get("type") == "image_url"
+    )
+
+
+def require_text_only(messages: list[Message], backend: str) -> None:
+    """Refuse images in a text-only backend instead of dropping them without a word."""
+    for i, message in enumerate(messages):
+        if isinstance(message["content"], list) and any(p["type"] != "text" for p in message["content"]):
+            raise LLMRequestError(
+                f"message {i} has an image part, but the {backend} backend reads text only: "
+                "send the text alone, or use the openai backend with a model that takes images"
+            )
+
+
+def _check_text(i: int, text: str) -> None:
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError as exc:  # JSON lets "\ud800" through; tokenizers refuse it
+        raise LLMRequestError(
+            f"message {i} is not valid Unicode text: a lone surrogate at character {exc.start}"
+        ) from exc
+
+
+def _check_parts(i: int, parts: list[Any]) -> None:
+    if not parts:
+        raise LLMRequestError(f"message {i} has an empty list of content parts")
+    for part in parts:
+        kind = part.get("type") if isinstance(part, dict) else None
+        if kind == "text" and isinstance(part.get("text"), str):
+            _check_text(i, part["text"])
+        elif kind == "image_url" and isinstance(part.get("image_url"), dict) and isinstance(
+            part["image_url"].get("url"), str
+        ):
+            continue
+        else:
+            raise LLMRequestError(
+                f"message {i} has a content part {str(part)[:80]!r}; parts are "
+                '{"type": "text", "text": ...} or {"type": "image_url", "image_url": {"url": ...}}'
+            )
+
+
 def check_request(messages: list[Message], n: int, temperature: float, max_tokens: int) -> None:
     """Refuse malformed arguments the same way in every backend, before any work is done."""
     if not messages:
         raise LLMRequestError("messages must not be empty")
     for i, message in enumerate(messages):
-        if not isinstance(message, dict) or not isinstance(message.get("content"), str):
-            raise LLMRequestError(f"message {i} must be a dict with a string 'content'")
+        content = message.get("content") if isinstance(message, dict) else None
+        if not isinstance(content, str | list):
+            raise LLMRequestError(f"message {i} must be a dict with a string 'content' (or a list of parts)")
         if message.get("role") not in ("system", "user", "assistant"):
             raise LLMRequestError(
                 f"message {i} has role {message.get('role')!r}; use system, user or assistant"
             )
-        try:
-            message["content"].encode("utf-8")
-        except UnicodeEncodeError as exc:  # JSON lets "\ud800" through; tokenizers refuse it
-            raise LLMRequestError(
-                f"message {i} is not valid Unicode text: a lone surrogate at character {exc.start}"
-            ) from exc
+        if isinstance(content, str):
+            _check_text(i, content)
+        else:
+            _check_parts(i, content)
     if n < 1:
         raise LLMRequestError(f"n must be at least 1, got {n}")
     if temperature < 0:

@@ -38,6 +38,7 @@ from common.llm.base import (
 
 class OpenAIBackend:
     name = "openai"
+    accepts_images = True  # image parts go to the server as sent; the model behind it must take them
 
     def __init__(
         self,
@@ -78,6 +79,7 @@ class OpenAIBackend:
     ) -> dict[str, Any]:
         body: dict[str, Any] = {
             "model": self.model,
+            # content goes as given: a string, or a list of text and image_url parts
             "messages": [{"role": m["role"], "content": m["content"]} for m in messages],
             "n": n,
             "temperature": temperature,

@@ -7,9 +7,12 @@ A script is one of:
 - a list of replies, cycled across calls (each call takes the next ``n``);
 - a JSON file: ``{"replies": [...]}`` (cycled the same way) or
   ``{"rules": [{"contains": "...", "reply": "..."}], "default": "..."}``. A rule matches when its
-  ``contains`` text occurs in the content of any message (all messages joined, in order); the
+  ``contains`` text occurs in the text of any message (all messages joined, in order); the
   first matching rule wins, ``default`` answers otherwise (no default and no match is an
   ``LLMError``). A rule's ``reply`` may be a list, cycled over the ``n`` completions.
+
+A reply function receives the messages as sent, image parts included (``common.llm.base.image_count``
+tells a test whether the teacher was shown a screenshot); rules match the text parts only.
 
 Tokens are whitespace-separated words, so counts are stable across machines. ``max_tokens``
 truncates to that many words (``finish_reason="length"``) and ``stop`` cuts as a real server would,
@@ -35,6 +38,7 @@ from common.llm.base import (
     Message,
     check_request,
     cut_at_stop,
+    message_text,
 )
 
 ReplyFunction = Callable[..., list[str]]
@@ -46,6 +50,7 @@ def count_words(text: str) -> int:
 
 class ScriptedBackend:
     name = "scripted"
+    accepts_images = True  # the script sees image parts as sent
 
     def __init__(self, script: ReplyFunction | Sequence[str], model: str = "scripted") -> None:
         if callable(script):
@@ -96,7 +101,7 @@ class ScriptedBackend:
         completions = [_complete(text, max_tokens, stop) for text in texts]
         return Generation(
             completions=completions,
-            prompt_tokens=sum(count_words(m["content"]) for m in messages),
+            prompt_tokens=sum(count_words(message_text(m)) for m in messages),
             completion_tokens=sum(c.completion_tokens for c in completions),
             latency_s=time.perf_counter() - start,
             model=self.model,
@@ -132,7 +137,7 @@ def _rules(rules: list[dict], default: str | list[str] | None) -> ReplyFunction:
             raise LLMError(f"scripted rule {i} must be an object with 'contains' (string) and 'reply'")
 
     def reply(messages: list[Message], *, n: int, seed: int | None, temperature: float) -> list[str]:
-        prompt = "\n".join(m["content"] for m in messages)
+        prompt = "\n".join(message_text(m) for m in messages)
         answer = next((r["reply"] for r in rules if r["contains"] in prompt), default)
         if answer is None:
             raise LLMError("no scripted rule matched the prompt and the script has no default")

@@ -45,6 +45,7 @@ from common.llm.base import (
     Message,
     check_request,
     cut_at_stop,
+    require_text_only,
 )
 
 log = logging.getLogger(__name__)
@@ -90,6 +91,7 @@ class DecodeStats:
 
 class TransformersBackend:
     name = "transformers"
+    accepts_images = False  # text only: a message with an image part is refused (LLMRequestError)
 
     def __init__(
         self,
@@ -179,6 +181,7 @@ class TransformersBackend:
         continue_final_message: bool = False,
     ) -> Generation:
         check_request(messages, n, temperature, max_tokens)
+        require_text_only(messages, self.name)
         if continue_final_message and messages[-1]["role"] != "assistant":
             raise LLMRequestError(
                 "continue_final_message needs an assistant message last (the text to continue), "

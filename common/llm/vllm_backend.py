@@ -30,6 +30,7 @@ from common.llm.base import (
     LLMRequestError,
     Message,
     check_request,
+    require_text_only,
 )
 from common.settings import BackendSettings
 
@@ -38,6 +39,7 @@ LORA_RANKS = (1, 8, 16, 32, 64, 128, 256, 320, 512)  # the values vLLM's max_lor
 
 class VLLMBackend:
     name = "vllm"
+    accepts_images = False  # text only: a message with an image part is refused (LLMRequestError)
 
     def __init__(self, engine: Any, tokenizer: Any, model: str, *, lora_request: Any = None) -> None:
         self.engine = engine
@@ -113,6 +115,7 @@ class VLLMBackend:
         constraint: Constraint | None = None,
     ) -> Generation:
         check_request(messages, n, temperature, max_tokens)
+        require_text_only(messages, self.name)
         start = time.perf_counter()
         prompt = self.render_prompt(messages)
         try:
