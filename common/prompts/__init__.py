@@ -24,13 +24,19 @@ from common.prompts.templates import (
     TEMPLATES,
     WORLD_MODEL,
 )
-from common.prompts.textui import caption_messages, element_functionality_messages, state_transition_messages
+from common.prompts.textui import (
+    caption_messages,
+    element_functionality_messages,
+    phrasings,
+    state_transition_messages,
+)
 from common.prompts.world_model import (
     WORLD_MODEL_END,
     PageParseError,
     extract_predicted_page,
     extract_predicted_url,
     world_model_messages,
+    world_model_reply,
 )
 
 __all__ = [
@@ -56,6 +62,7 @@ __all__ = [
     "extract_predicted_url",
     "extract_reflection",
     "parse_reward",
+    "phrasings",
     "policy_messages",
     "policy_reply",
     "reflection_messages",
@@ -64,4 +71,5 @@ __all__ = [
     "state_transition_messages",
     "trajectory_blocks",
     "world_model_messages",
+    "world_model_reply",
 ]

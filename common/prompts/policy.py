@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import re
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 from common.actions import ActionParseError, parse_action
 from common.observation import ObservationError, compress_around, truncate
@@ -37,27 +38,52 @@ def history_observation(step: HistoryStep) -> str:
     return truncate(step.observation, max_chars=HISTORY_MAX_CHARS)
 
 
-def trajectory_blocks(history: Sequence[HistoryStep], template: PromptTemplate = POLICY) -> str:
+@dataclass(frozen=True)
+class ShownStep:
+    """One ``<step-i>`` block as the prompt shows it: the page as shown, the reasoning, the action.
+
+    ``policy_messages`` shows each earlier page as ``history_observation`` gives it; fitting a
+    record into a token budget (``common.prompts.fit``) cuts these shown pages further.
+    """
+
+    observation: str
+    reasoning: str
+    action: str
+
+
+def shown_steps(history: Sequence[HistoryStep]) -> list[ShownStep]:
+    return [ShownStep(history_observation(step), step.reasoning, step.action) for step in history]
+
+
+def step_blocks(steps: Sequence[ShownStep], template: PromptTemplate = POLICY) -> str:
     """One ``<step-i>`` block per earlier step, numbered from 1, oldest first."""
     return "\n".join(
         template.part(
-            "step",
-            index=i,
-            observation=history_observation(step),
-            reasoning=step.reasoning,
-            action=step.action,
+            "step", index=i, observation=step.observation, reasoning=step.reasoning, action=step.action
         )
-        for i, step in enumerate(history, start=1)
+        for i, step in enumerate(steps, start=1)
     )
+
+
+def trajectory_blocks(history: Sequence[HistoryStep], template: PromptTemplate = POLICY) -> str:
+    """The ``<step-i>`` blocks of ``history``, each earlier page shown by ``history_observation``."""
+    return step_blocks(shown_steps(history), template)
 
 
 def policy_messages(
     objective: str, observation: str, url: str, history: Sequence[HistoryStep]
 ) -> list[Message]:
     """The chat the policy answers: the paper's agent prompt, then the instruction template."""
+    return shown_policy_messages(objective, observation, url, shown_steps(history))
+
+
+def shown_policy_messages(
+    objective: str, observation: str, url: str, steps: Sequence[ShownStep]
+) -> list[Message]:
+    """``policy_messages`` with the earlier steps given as shown (see ``ShownStep``)."""
     return POLICY.messages(
         objective=objective,
-        trajectory=trajectory_blocks(history),
+        trajectory=step_blocks(steps),
         observation=observation,
         url_line=POLICY.url_line(url),
     )

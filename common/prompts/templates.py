@@ -130,6 +130,10 @@ WORLD_MODEL = PromptTemplate(
     parts={
         "objective_block": "OBJECTIVE:\n{objective}\n\n",
         "url_line": "\nURL: {url}",
+        # The answer a world model is trained on (SFT targets from real transitions): the URL line of
+        # rule 5, the phrase and fenced page of rule 3, the [END] mark of rule 4, and nothing else.
+        "reply_url_line": "URL: {url}\n",
+        "reply": "{url_line}In summary, the next web page observation is ```\n{observation}\n```\n[END]",
     },
 )
 
@@ -208,12 +212,17 @@ _TEXTUI_PARTS = {"url_line": "\nURL: {url}", "output_line": "\n\nOutput: {output
 
 DENSE_CAPTION = PromptTemplate(
     name="dense_caption",
-    revision=1,
+    revision=2,  # 2: instruction phrasings; the annotator's state transition shows the diff
     system=TEXTUI_SYSTEM,
     user=_TEXTUI_USER,
     parts={
         **_TEXTUI_PARTS,
         "instruction": "Detail the main sections and functionalities available in this interface.",
+        # Instruction enhancement (paper 3.4, after InfiGUIAgent): more phrasings of the same
+        # request; a dataset row names the one it used (`phrasing`, 0 = the paper's).
+        "instruction_2": "Describe this web page: what it is for, how it is laid out, and what each part of it offers.",
+        "instruction_3": "Give a detailed caption of this page, covering its layout, its main regions and what a user can do in each.",
+        "instruction_4": "Summarise the structure and the purpose of this interface, section by section.",
         "output_style": (
             'Start with "Let\'s think step-by-step." and then describe the page: what it is, how its '
             "layout is organised, its main sections and what a user can do with them."
@@ -223,12 +232,15 @@ DENSE_CAPTION = PromptTemplate(
 
 ELEMENT_FUNCTIONALITY = PromptTemplate(
     name="element_functionality",
-    revision=1,
+    revision=2,  # 2: instruction phrasings; the annotator's state transition shows the diff
     system=TEXTUI_SYSTEM,
     user=_TEXTUI_USER,
     parts={
         **_TEXTUI_PARTS,
         "instruction": "What job does the element [{element_id}] accomplish?",
+        "instruction_2": "What is the element [{element_id}] for, and what happens when a user interacts with it?",
+        "instruction_3": "Explain the purpose of the element [{element_id}] on this page.",
+        "instruction_4": "Describe what the element [{element_id}] lets the user do here.",
         "output_style": (
             'Start with "Let\'s think step-by-step." and then say "The functionality of this element '
             'is to ..." and what using it lets the user do on this page.'
@@ -237,23 +249,28 @@ ELEMENT_FUNCTIONALITY = PromptTemplate(
 )
 
 # For an annotating model the caller may also give the page after the action ("reference" part,
-# empty in the other two tasks):
+# empty in the other two tasks) with its diff from the page before:
 # the trained policy sees only the paper's two fields, the annotator also sees the outcome.
 STATE_TRANSITION = PromptTemplate(
     name="state_transition",
-    revision=1,
+    revision=2,  # 2: instruction phrasings; the annotator's state transition shows the diff
     system=TEXTUI_SYSTEM,
     user=_TEXTUI_USER,
     parts={
         **_TEXTUI_PARTS,
         "instruction": "Predict how the UI evolves when this user interaction occurs: {interaction}",
+        "instruction_2": "Describe how this page changes after the following action: {interaction}",
+        "instruction_3": "What will the interface show after this interaction, and what changes on the way? {interaction}",
+        "instruction_4": "Explain the effect of this user action on the page: {interaction}",
         "element": "{action}, where [{element_id}] is 'type:{role}, text:{name}'",
         "output_style": (
             'Start with "Let\'s think step-by-step." and describe what the interaction changes on the '
             "page (what is removed, added or stays the same); then end with a paragraph that starts "
             '"In summary, the webpage now displays" and describes the resulting page.'
         ),
-        "reference": "\n\nNEXT OBSERVATION (the page after the interaction): {observation}{url_line}",
+        "reference": "\n\nNEXT OBSERVATION (the page after the interaction): {observation}{url_line}{changes}",
+        # the annotator also gets the element-level diff (common.observation.diff_observations)
+        "changes": "\n\nCHANGES (elements added +, removed -, changed ~):\n{diff}",
     },
 )
 

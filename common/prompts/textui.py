@@ -11,11 +11,23 @@ from __future__ import annotations
 import re
 
 from common.actions import parse_action
-from common.observation import parse_observation
+from common.observation import diff_observations, parse_observation
 from common.prompts.template import Message, PromptTemplate
 from common.prompts.templates import DENSE_CAPTION, ELEMENT_FUNCTIONALITY, STATE_TRANSITION
 
 _ELEMENT_REF = re.compile(r"^\s*\[?(\d+)\]?")
+
+
+def phrasings(template: PromptTemplate) -> int:
+    """How many phrasings of its instruction a TextUI template has (instruction enhancement)."""
+    return 1 + sum(1 for key in template.parts if re.fullmatch(r"instruction_\d+", key))
+
+
+def _instruction(template: PromptTemplate, phrasing: int, **fields: object) -> str:
+    """Phrasing ``phrasing`` (0 = the paper's) of the template's instruction."""
+    if not 0 <= phrasing < phrasings(template):
+        raise ValueError(f"{template.name} has phrasings 0..{phrasings(template) - 1}, not {phrasing}")
+    return template.part("instruction" if phrasing == 0 else f"instruction_{phrasing + 1}", **fields)
 
 
 def _textui_messages(
@@ -30,9 +42,9 @@ def _textui_messages(
     )
 
 
-def caption_messages(observation: str, url: str = "") -> list[Message]:
+def caption_messages(observation: str, url: str = "", phrasing: int = 0) -> list[Message]:
     """Dense captioning: describe the whole page, its sections and what they are for."""
-    return _textui_messages(DENSE_CAPTION, observation, url, DENSE_CAPTION.parts["instruction"])
+    return _textui_messages(DENSE_CAPTION, observation, url, _instruction(DENSE_CAPTION, phrasing))
 
 
 def element_id_of(element: str) -> str:
@@ -43,10 +55,12 @@ def element_id_of(element: str) -> str:
     return match.group(1)
 
 
-def element_functionality_messages(observation: str, element: str, url: str = "") -> list[Message]:
+def element_functionality_messages(
+    observation: str, element: str, url: str = "", phrasing: int = 0
+) -> list[Message]:
     """Element functionality: what the element (an id, or its tree line) does on this page."""
     element_id = element_id_of(element)
-    instruction = ELEMENT_FUNCTIONALITY.part("instruction", element_id=element_id)
+    instruction = _instruction(ELEMENT_FUNCTIONALITY, phrasing, element_id=element_id)
     return _textui_messages(ELEMENT_FUNCTIONALITY, observation, url, instruction)
 
 
@@ -63,19 +77,28 @@ def _interaction(before: str, action: str) -> str:
 
 
 def state_transition_messages(
-    before: str, action: str, after: str | None = None, url_before: str = "", url_after: str = ""
+    before: str,
+    action: str,
+    after: str | None = None,
+    url_before: str = "",
+    url_after: str = "",
+    phrasing: int = 0,
 ) -> list[Message]:
     """State transition: how the page changes when ``action`` runs on ``before``.
 
     With ``after`` (the real next page) the chat is the annotator's request: it also shows the
-    outcome, so the description is grounded instead of guessed. Without it the chat is the
-    paper's training prompt, the one the policy learns to answer. ``action`` must parse as a
-    WebArena action (``ActionParseError`` otherwise).
+    outcome and its element-level diff (``diff_observations``), so the description is grounded
+    instead of guessed. Without it the chat is the paper's training prompt, the one the policy
+    learns to answer. ``action`` must parse as a WebArena action (``ActionParseError`` otherwise).
     """
     reference = ""
     if after is not None:
+        diff = diff_observations(before, after).to_text()
         reference = STATE_TRANSITION.part(
-            "reference", observation=after, url_line=STATE_TRANSITION.url_line(url_after)
+            "reference",
+            observation=after,
+            url_line=STATE_TRANSITION.url_line(url_after),
+            changes=STATE_TRANSITION.part("changes", diff=diff) if diff else "",
         )
-    instruction = STATE_TRANSITION.part("instruction", interaction=_interaction(before, action))
+    instruction = _instruction(STATE_TRANSITION, phrasing, interaction=_interaction(before, action))
     return _textui_messages(STATE_TRANSITION, before, url_before, instruction, reference=reference)

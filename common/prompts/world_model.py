@@ -45,6 +45,17 @@ def world_model_messages(observation: str, url: str, action: str, objective: str
     )
 
 
+def world_model_reply(observation: str, url: str = "") -> str:
+    """The answer a world model is trained on: ``URL:`` line, the phrase, the fenced page, ``[END]``.
+
+    ``extract_predicted_page`` and ``extract_predicted_url`` read ``observation`` and ``url`` back
+    from it unchanged, unless the page itself breaks the format (a ``` inside it, surrounding
+    whitespace, a last line that reads as a URL): dataset builders check the round trip.
+    """
+    url_line = WORLD_MODEL.part("reply_url_line", url=url) if url else ""
+    return WORLD_MODEL.part("reply", url_line=url_line, observation=observation)
+
+
 def _fenced_after(text: str, start: int, finished: bool) -> str | None:
     """The body of the first fenced block at or after ``start``.
 
