@@ -239,7 +239,7 @@ def stage_trainer(
         warmup_steps=optim.warmup_steps,
         weight_decay=optim.weight_decay,
         lr_scheduler_type=optim.lr_scheduler,
-        gradient_checkpointing=optim.gradient_checkpointing,
+        activation_checkpointing=optim.gradient_checkpointing,  # transformers >= 5.23's name
         bf16=precision == "bf16",
         fp16=precision == "fp16",
         max_length=config.max_length,
@@ -256,6 +256,7 @@ def stage_trainer(
         report_to=[],
         disable_tqdm=True,
         dataloader_num_workers=0,
+        dataloader_pin_memory=torch.cuda.is_available(),
     )
     datasets.disable_progress_bars()
     trainer = SFTTrainer(

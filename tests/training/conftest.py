@@ -33,3 +33,8 @@ def tiny_backend(tiny_checkpoint: Path):
     from common.llm.transformers_backend import TransformersBackend
 
     return TransformersBackend(tiny_checkpoint, model="tiny-qwen2", device="cpu")
+
+
+@pytest.fixture
+def anyio_backend() -> str:
+    return "asyncio"
