@@ -117,7 +117,7 @@ def test_labels_cover_the_answer_and_its_end_of_turn_token_by_token(tmp_path, ti
 def test_the_loss_on_a_fixed_batch_falls(trained, tiny_checkpoint) -> None:
     from peft import PeftModel
 
-    config, result, _ = trained
+    _, result, _ = trained
     tokenizer = AutoTokenizer.from_pretrained(str(tiny_checkpoint))
     records = [r["messages"] for r in chats(4)]
     prompt_lens = [
