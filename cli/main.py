@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from cli import capture, client, collect, demo, eval_bench, ops, serve
+from cli import capture, client, collect, dataset, demo, eval_bench, ops, serve, train
 from cli import eval as eval_cli
 
 app = typer.Typer(
@@ -20,6 +20,8 @@ ops.register(app, serve_app)
 client.register(app)
 collect.register(app)
 capture.register(app)
+dataset.register(app)
+train.register(app)
 demo.register(app)
 eval_cli.register(app)
 eval_bench.register(eval_cli.eval_app)

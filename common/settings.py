@@ -190,6 +190,8 @@ class Settings(BaseSettings):
     local_llm: LocalLLMSettings = Field(default_factory=LocalLLMSettings)
     eval: EvalSettings = Field(default_factory=EvalSettings)
     webarena: WebArenaSettings = Field(default_factory=WebArenaSettings)
+    # the model that answers TextUI questions for `websynth dataset textui` (GPT-4o in the paper)
+    teacher: BackendSettings = Field(default_factory=lambda: BackendSettings(temperature=0.0))
 
 
 @lru_cache(maxsize=1)
