@@ -142,3 +142,65 @@ def test_train_command_runs_the_curriculum_and_prints_the_adapter(tmp_path, tiny
     config.write_text(config.read_text().replace("max_length: 64", "max_length: 16"))
     refused = invoke("train", str(config), "--output-dir", str(tmp_path / "o3"))
     assert refused.exit_code == 2 and "would lose their answer" in refused.output
+
+
+def test_world_model_data_from_the_collectors_database(fixtures_dir, tmp_path) -> None:
+    from collection import TransitionRecord, TransitionStore, content_hash
+    from common.db import make_engine, session_factory
+    from common.db.migrate import upgrade
+    from training.transitions import wma_transitions
+
+    url = f"sqlite:///{tmp_path / 'db.sqlite'}"
+    upgrade(url)
+    engine = make_engine(url)
+    store = TransitionStore(session_factory(engine))
+    run_id = store.start_run(0, {})
+    known = [
+        t
+        for t in wma_transitions(fixtures_dir / "webarena" / "transitions_shopping_admin.json")
+        if t.url_after
+    ]
+    for i, t in enumerate(known):
+        fields = (t.url_before, t.observation_before, t.action, t.url_after, t.observation_after)
+        store.add(
+            TransitionRecord(
+                run_id=run_id,
+                episode_index=0,
+                step_index=i,
+                start_url=t.url_before,
+                url_before=fields[0],
+                observation_before=fields[1],
+                action=fields[2],
+                url_after=fields[3],
+                observation_after=fields[4],
+                duration_s=0.1,
+                content_hash=content_hash(*fields),
+            )
+        )
+    engine.dispose()
+    result = invoke(
+        "dataset",
+        "world-model",
+        "--from-db",
+        "--database-url",
+        url,
+        "--run",
+        run_id,
+        "-o",
+        str(tmp_path / "wm"),
+    )
+    assert result.exit_code == 0, result.output
+    rows = lines(tmp_path / "wm" / "world_model.jsonl")
+    assert len(rows) == store.count(run_id) == 4 and {r["source"]["origin"] for r in rows} == {
+        f"run:{run_id}"
+    }
+    missing = invoke(
+        "dataset",
+        "world-model",
+        "--from-db",
+        "--database-url",
+        f"sqlite:///{tmp_path / 'x.db'}",
+        "-o",
+        str(tmp_path / "o"),
+    )
+    assert missing.exit_code == 2 and "websynth db upgrade" in missing.output
