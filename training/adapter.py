@@ -1,10 +1,10 @@
 """What a stage's adapter folder must hold for vLLM's ``--lora-modules`` and the transformers backend
 (``PeftModel.from_pretrained``) to load it, checked after every save; and its model card.
 
-vLLM reads ``adapter_config.json`` (``r`` within its ``max_lora_rank`` choices, no
-``modules_to_save``, no DoRA, ``bias: none``) and ``adapter_model.safetensors``, and maps each
-LoRA weight onto a linear layer of the base model, so every target module must exist there as a
-linear layer.
+vLLM reads ``adapter_config.json`` (``r`` and any ``rank_pattern`` within its ``max_lora_rank``
+choices, no ``modules_to_save``, no DoRA, ``bias: none``: its ``PEFTHelper.validate_legal``) and
+``adapter_model.safetensors``, and maps each LoRA weight onto a linear layer of the base model, so
+every target module must exist there as a linear layer.
 """
 
 from __future__ import annotations
@@ -51,8 +51,11 @@ def check_adapter(adapter_dir: str | Path, base_model: str | Path) -> dict[str, 
         problems.append("DoRA is on (vLLM does not support it)")
     if config.get("bias", "none") != "none":
         problems.append(f"bias is {config.get('bias')!r} (vLLM needs none)")
-    if not 1 <= int(config.get("r", 0)) <= LORA_RANKS[-1]:
-        problems.append(f"rank {config.get('r')} is outside vLLM's 1..{LORA_RANKS[-1]}")
+    rank = max([int(config.get("r", 0)), *(config.get("rank_pattern") or {}).values()])
+    if not 1 <= rank <= LORA_RANKS[-1]:
+        problems.append(f"rank {rank} is outside vLLM's 1..{LORA_RANKS[-1]} (r and rank_pattern)")
+    if config.get("trainable_token_indices"):
+        problems.append("trainable_token_indices is set (new tokens: vLLM would need extra vocabulary)")
     linear = linear_module_names(base_model)
     targets = config.get("target_modules") or []
     targets = [targets] if isinstance(targets, str) else list(targets)
