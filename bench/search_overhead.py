@@ -132,8 +132,13 @@ def run_once(db_url: str, redis_url: str, delay_s: float, iterations: int, seed:
         site = load_site()
         config = site.task_config()
         job = JobService(sessions, settings, enqueue=lambda _job_id: None).submit(
-            JobCreate(objective=config["intent"], start_url=config["start_url"], observation=config["state"],
-                      iterations=iterations, seed=seed)
+            JobCreate(
+                objective=config["intent"],
+                start_url=config["start_url"],
+                observation=config["state"],
+                iterations=iterations,
+                seed=seed,
+            )
         )
         env = http_environment(settings, sessions)
         env.extract = None  # the search loop only: extraction runs once per job, after it
@@ -184,8 +189,10 @@ def main() -> None:
         ("engine share of wall time", lambda r: r.engine_s / r.wall_s, "{:.1%}"),
     ]
     header = [f"{ms:g} ms model latency" for ms in latencies]
-    print(f"search overhead: {args.iterations} iterations, seed {args.seed}, median of {args.repeats} runs "
-          "(Postgres, Redis cache, model services over HTTP)")
+    print(
+        f"search overhead: {args.iterations} iterations, seed {args.seed}, median of {args.repeats} runs "
+        "(Postgres, Redis cache, model services over HTTP)"
+    )
     print(f"{'':32}" + "".join(f"{h:>24}" for h in header))
     for label, fn, fmt in rows:
         print(f"{label:32}" + "".join(f"{fmt.format(median(ms, fn)):>24}" for ms in latencies))

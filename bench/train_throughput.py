@@ -3,11 +3,12 @@
 The model and LoRA are the trainer's own (``websynth train``'s defaults: r 16 on the seven
 projection layers, AdamW); each optimiser step runs forward, backward and the update on one
 sequence of real WebArena page text tokenized to the length. Both lengths run in the same process,
-one after the other, after one warm-up step each. Printed per length: tokens per second of wall
-time and of this process's CPU time (the machine is shared: compare CPU-time figures, and note the
-load average printed with them), and the ratio of the two lengths.
+one after the other, after one warm-up step each, under each torch thread count. Printed: tokens
+per second of wall time and of this process's CPU time, the ratios between the lengths and between
+the thread counts, and the load average (the machine is shared: on a loaded two-core machine two
+OpenMP threads spin-wait for each other, so one thread can be faster).
 
-    .venv/bin/python bench/train_throughput.py [--lengths 512 1024] [--steps 4] [--threads 2]
+    .venv/bin/python bench/train_throughput.py [--lengths 512 1024] [--steps 4] [--threads 1 2]
 """
 
 from __future__ import annotations
@@ -51,9 +52,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--lengths", type=int, nargs="+", default=[512, 1024])
     parser.add_argument("--steps", type=int, default=4)
-    parser.add_argument("--threads", type=int, default=int(os.environ.get("OMP_NUM_THREADS", "2")))
+    parser.add_argument(
+        "--threads", type=int, nargs="+", default=[1, 2], help="torch thread counts to compare"
+    )
     args = parser.parse_args()
-    torch.set_num_threads(args.threads)
     torch.manual_seed(0)
 
     path = ensure_smollm2_checkpoint()
@@ -69,21 +71,27 @@ def main() -> None:
     model.train()
     optimizer = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=1e-4)
 
-    print(f"SmolLM2-135M-Instruct + LoRA r16, {args.threads} torch threads, {args.steps} steps per length")
+    print(f"SmolLM2-135M-Instruct + LoRA r16, {args.steps} steps per length and thread count")
     print(f"load average before: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     rates = {}
-    for length in args.lengths:
-        ids = torch.tensor([tokens[:length]])
-        wall, cpu = measure(model, optimizer, ids, args.steps)
-        done = length * args.steps
-        rates[length] = done / cpu
-        print(
-            f"seq {length:>5}: {done / wall:7.1f} tokens/s wall, {done / cpu:7.1f} tokens/CPU-s "
-            f"({wall / args.steps:.2f} s wall per step)"
-        )
-    if len(args.lengths) >= 2:
-        a, b = args.lengths[0], args.lengths[-1]
-        print(f"tokens/CPU-s ratio seq {b} / seq {a}: {rates[b] / rates[a]:.2f}")
+    for threads in args.threads:
+        torch.set_num_threads(threads)
+        for length in args.lengths:
+            ids = torch.tensor([tokens[:length]])
+            wall, cpu = measure(model, optimizer, ids, args.steps)
+            done = length * args.steps
+            rates[threads, length] = done / wall
+            print(
+                f"{threads} thread(s), seq {length:>5}: {done / wall:7.1f} tokens/s wall, "
+                f"{done / cpu:7.1f} tokens/CPU-s ({wall / args.steps:.2f} s wall per step)"
+            )
+    a, b = args.lengths[0], args.lengths[-1]
+    for threads in args.threads:
+        ratio = rates[threads, b] / rates[threads, a]
+        print(f"{threads} thread(s): wall tokens/s ratio seq {b} / seq {a}: {ratio:.2f}")
+    if len(args.threads) > 1:
+        t0, t1 = args.threads[0], args.threads[-1]
+        print(f"seq {a}: wall tokens/s ratio {t1} threads / {t0}: {rates[t1, a] / rates[t0, a]:.2f}")
     print(f"load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
 
 

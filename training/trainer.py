@@ -140,6 +140,10 @@ def _run_stage(
         before = json.loads(before_file.read_text())["eval_loss"]
     output = trainer.train(resume_from_checkpoint=str(resume) if resume else None)
     after = trainer.evaluate()["eval_loss"] if data.eval else float("nan")
+    steps = trainer.state.global_step
+    on_progress(
+        Progress(_phase(config, index), steps, steps, {"loss": output.training_loss, "eval_loss": after})
+    )
     adapter_dir = stage_dir / "adapter"
     result = StageResult(
         index=index + 1,
