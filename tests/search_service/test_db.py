@@ -16,7 +16,10 @@ from common.db import Base, CollectionRun, Job, Node, Transition, make_engine, s
 from common.db.migrate import upgrade
 
 ROOT = Path(__file__).resolve().parents[2]
-TABLES = {"jobs", "nodes", "trajectories", "model_calls", "collection_runs", "transitions", "alembic_version"}
+TABLES = {
+    "jobs", "nodes", "trajectories", "model_calls", "collection_runs", "transitions",
+    "eval_runs", "eval_episodes", "eval_steps", "alembic_version",
+}
 
 
 def test_upgrade_head_creates_every_table_on_fresh_postgres(empty_pg_url: str) -> None:
