@@ -15,6 +15,7 @@ from typer.testing import CliRunner
 from cli.main import app
 from common.actions import extract_action
 from example_site import load_site
+from tests.search_algo.golden import canonical, flatten, load_golden
 
 SITE = load_site()
 
@@ -102,6 +103,12 @@ def test_the_same_seed_gives_the_same_tree_and_another_seed_another(first_run, t
     first = shape(cwd / "websynth-out" / "tree.json")
     assert shape(tmp_path / "again" / "tree.json") == first
     assert shape(tmp_path / "other" / "tree.json") != first  # the seed reaches the search
+
+
+def test_the_demo_at_seed_0_builds_the_golden_tree(first_run) -> None:
+    cwd, _ = first_run
+    tree = json.loads((cwd / "websynth-out" / "tree.json").read_text())
+    assert canonical(flatten(tree["root"])) == load_golden()["nodes"]
 
 
 def invoke(*args: str) -> tuple[int, str]:

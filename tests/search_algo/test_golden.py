@@ -1,0 +1,45 @@
+"""The example task's search against its golden tree (``test_data/example_task_tree.json``)."""
+
+from __future__ import annotations
+
+import asyncio
+
+from common.cache import MemoryPageCache
+from common.llm.scripted import ScriptedBackend
+from common.settings import PolicySettings, RewardSettings, WorldModelSettings
+from example_site import load_site
+from example_site import scripted as replies
+from services.policy.role import Policy
+from services.reward.role import Reward
+from services.search.adapters import CallLog, role_models
+from services.search.mcts import MCTSConfig, search
+from services.world_model.role import WorldModel
+
+from .golden import canonical, load_golden
+
+
+def example_search(**knobs):
+    site = load_site()
+    page = site.page(site.task.start_url)
+    models = role_models(
+        Policy(ScriptedBackend(replies.policy), PolicySettings()),
+        WorldModel(ScriptedBackend(replies.world_model), WorldModelSettings()),
+        Reward(ScriptedBackend(replies.reward), RewardSettings()),
+        CallLog(),
+    )
+    cache = MemoryPageCache(world_model_id="scripted/example-site-world_model", job_id="golden")
+    config = MCTSConfig(**knobs)
+    return asyncio.run(search(site.task.intent, page.text, site.task.start_url, models, config, cache))
+
+
+def test_the_example_task_at_seed_0_builds_the_golden_tree():
+    golden = load_golden()
+    knobs = {k: golden["settings"][k] for k in ("iterations", "seed", "k")}
+    result = example_search(**knobs)
+    assert canonical([n.to_dict() for n in result.tree]) == golden["nodes"]
+
+
+def test_another_seed_builds_another_tree():
+    golden = load_golden()
+    result = example_search(iterations=golden["settings"]["iterations"], seed=1)
+    assert canonical([n.to_dict() for n in result.tree]) != golden["nodes"]
