@@ -8,7 +8,6 @@ parse (``RoleError``, a 502). Neither is ever papered over with a default value.
 
 from __future__ import annotations
 
-import hashlib
 from collections.abc import Callable
 from typing import TypeVar
 
@@ -16,6 +15,7 @@ from common.llm import Completion, Generation, LLMBackend, Message
 from common.observation import Observation, parse_observation
 from common.schemas import Usage
 from common.settings import ServiceSettings
+from services.seeds import attempt_seed
 
 T = TypeVar("T")
 
@@ -47,19 +47,6 @@ def usage_of(generation: Generation) -> Usage:
         latency_s=generation.latency_s,
         calls=1,
     )
-
-
-def attempt_seed(seed: int | None, attempt: int) -> int | None:
-    """The seed of the ``attempt``-th backend call of one request.
-
-    Attempt 0 uses the caller's seed unchanged; later attempts derive a new seed from it so that a
-    retry or a new sampling round does not replay the same samples, yet the whole request stays
-    reproducible. No seed means the backend samples freely on every attempt.
-    """
-    if seed is None or attempt == 0:
-        return seed
-    digest = hashlib.sha256(f"{seed}:{attempt}".encode()).digest()
-    return int.from_bytes(digest[:4], "big") & 0x7FFFFFFF
 
 
 def ignore_parse_failure(kind: str) -> None:

@@ -20,11 +20,11 @@ from services.policy.constraint import action_constraint
 from services.roles import (
     ParseObserver,
     RoleError,
-    attempt_seed,
     ignore_parse_failure,
     parse_page,
     usage_of,
 )
+from services.seeds import attempt_seed
 
 __all__ = ["Policy", "RoleError", "reasoning_of"]
 

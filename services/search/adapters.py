@@ -31,6 +31,7 @@ from services._client import BatchItemError, ModelOutputError, ServiceUnavailabl
 from services.roles import RoleError, RoleInputError
 from services.search.mcts import Models, NodeState, Prediction, Proposal, Score, ScoreInput
 from services.search.store import CallRecord
+from services.seeds import child_seed
 
 Req = TypeVar("Req")
 Resp = TypeVar("Resp")
@@ -158,7 +159,7 @@ class ServicePredictor:
                 action=action,
                 objective=state.objective,
                 url_history=state.url_history,
-                seed=None if state.seed is None else state.seed + j,
+                seed=None if state.seed is None else child_seed(state.seed, j),
             )
             for j, action in enumerate(actions)
         ]

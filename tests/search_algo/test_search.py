@@ -25,7 +25,7 @@ from services.search.mcts import (
     search,
     select,
 )
-from services.search.mcts.config import iteration_rng
+from services.seeds import iteration_rng
 
 from .invariants import check_tree
 from .site import (

@@ -11,7 +11,8 @@ from common.prompts.policy import history_observation
 from common.schemas import HistoryStep, PolicyRequest
 from common.settings import PolicySettings
 from services.policy.role import Policy, reasoning_of
-from services.roles import RoleInputError, attempt_seed, ignore_parse_failure
+from services.roles import RoleInputError, ignore_parse_failure
+from services.seeds import attempt_seed
 
 
 def settings(**overrides: object) -> PolicySettings:

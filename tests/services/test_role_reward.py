@@ -11,7 +11,8 @@ from common.prompts import policy_reply
 from common.schemas import HistoryStep, ReflectionRequest, RewardRequest
 from common.settings import RewardSettings
 from services.reward.role import Reward
-from services.roles import RoleError, RoleInputError, attempt_seed
+from services.roles import RoleError, RoleInputError
+from services.seeds import attempt_seed
 
 
 def make_role(rounds, retries: int = 2, observed: list[str] | None = None) -> Reward:

@@ -9,7 +9,8 @@ import pytest
 
 from common.schemas import WorldModelRequest
 from common.settings import WorldModelSettings
-from services.roles import RoleError, RoleInputError, attempt_seed
+from services.roles import RoleError, RoleInputError
+from services.seeds import attempt_seed
 from services.world_model.role import WorldModel, derived_url
 
 

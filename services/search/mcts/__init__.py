@@ -1,7 +1,7 @@
 """WebMCTS: a pure search over a tree and three model interfaces (no HTTP, no SQL)."""
 
 from services.search.mcts.budget import SearchProgress, StopReason, check_budget
-from services.search.mcts.config import MCTSConfig, iteration_rng
+from services.search.mcts.config import MCTSConfig
 from services.search.mcts.interfaces import (
     Models,
     NodeState,
@@ -49,7 +49,6 @@ __all__ = [
     "backpropagate",
     "check_budget",
     "expand",
-    "iteration_rng",
     "record",
     "run_iteration",
     "search",

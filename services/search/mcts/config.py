@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import random
 from dataclasses import dataclass, fields, replace
 
 from common.settings import SearchSettings
@@ -47,8 +46,3 @@ class MCTSConfig:
             raise ValueError(f"unknown search options: {sorted(unknown)}")
         base = cls(**{name: getattr(settings, name) for name in names if hasattr(settings, name)})
         return replace(base, **overrides)  # type: ignore[arg-type]
-
-
-def iteration_rng(seed: int, iteration: int) -> random.Random:
-    """The generator of iteration ``iteration``: a resumed job continues exactly where it was."""
-    return random.Random(f"{seed}:{iteration}")

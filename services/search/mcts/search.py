@@ -19,7 +19,7 @@ from common.actions import ActionParseError, parse_action
 from common.cache import normalise_url
 from common.schemas import Candidate, HistoryStep, Usage
 from services.search.mcts.budget import SearchProgress, StopReason, check_budget
-from services.search.mcts.config import MCTSConfig, iteration_rng
+from services.search.mcts.config import MCTSConfig
 from services.search.mcts.interfaces import (
     Models,
     NodeState,
@@ -30,9 +30,9 @@ from services.search.mcts.interfaces import (
     ScoreInput,
 )
 from services.search.mcts.tree import Node, TerminalReason, Tree
+from services.seeds import child_seed, iteration_rng, node_seed
 
 _TIE = 1e-12  # UCB scores this close are a tie, broken by the iteration's generator
-_SEED_SPACE = 2**31
 
 
 @dataclass
@@ -321,7 +321,7 @@ async def expand(
     node = tree[node_id]
     exp = Expansion()
     usages: list[Usage] = []
-    seed = rng.randrange(_SEED_SPACE)
+    seed = node_seed(rng)
     state = node_state(tree, node, config, seed)
 
     try:
@@ -350,8 +350,7 @@ async def expand(
             step = HistoryStep(
                 observation=node.observation, url=node.url, reasoning=cand.reasoning, action=cand.action
             )
-            seed_j = (seed + j) % _SEED_SPACE
-            items.append(ScoreInput([*state.history, step], pred.observation, pred.url, seed_j))
+            items.append(ScoreInput([*state.history, step], pred.observation, pred.url, child_seed(seed, j)))
     scores = iter(await _score(models, tree.objective, items, usages))
 
     errors: list[str] = []

@@ -37,6 +37,7 @@ from common.schemas import HistoryStep, ReflectionRequest, ReflectionResponse, U
 from services.search.mcts.tree import Node, TerminalReason, Tree
 from services.search.trajectories.compare import Comparer
 from services.search.trajectories.prune import PruneResult, prune
+from services.seeds import reflection_seed
 
 GO_BACK = ActionType.GO_BACK.value
 # Actions after which the browser's history back does not return to the page they were taken on.
@@ -205,7 +206,7 @@ def reflection_request(tree: Tree, failed: Node, config: ExtractionConfig) -> Re
         failed_reasoning=failed.reasoning,
         failed_observation=failed.observation,
         failed_url=failed.url,
-        seed=config.seed + failed.id,
+        seed=reflection_seed(config.seed, failed.id),
     )
 
 
