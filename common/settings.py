@@ -11,8 +11,10 @@ import os
 from functools import lru_cache
 from typing import Literal
 
-from pydantic import BaseModel, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
+
+from common.job_spec import JobSpec
 
 BackendName = Literal["openai", "vllm", "transformers", "scripted"]
 
@@ -73,22 +75,16 @@ class RewardSettings(ServiceSettings):
     port: int = 8103
 
 
-class SearchSettings(BaseModel):
-    """The search API, the worker and WebMCTS defaults (a job may override the budgets)."""
+class SearchSettings(JobSpec):
+    """The search API and the worker; the job spec's knobs are every job's defaults (a job may
+    override any of them), so ``WEBSYNTH_SEARCH__ITERATIONS`` and so on set them."""
+
+    model_config = ConfigDict(frozen=False, extra="ignore")
 
     host: str = "127.0.0.1"
     port: int = 8100
     auth_token: str | None = None
     max_request_bytes: int = 64 * 1024 * 1024  # a whole WebArena config file with its start pages
-    exploration: float = 1.0  # epsilon in UCB
-    iterations: int = 30
-    max_depth: int = 8
-    wall_time_s: float = 1800.0
-    max_tokens: int = 2_000_000
-    value_threshold: float = 0.9  # a node this valuable is a goal leaf
-    trajectory_threshold: float = 0.7  # DFS threshold for valuable trajectories
-    seed: int = 0
-    node_batch_size: int = 16
     cache_scope: Literal["job", "shared"] = "job"
     cache_ttl_s: int = 7 * 24 * 3600
     cache_namespace: str = "websynth"  # prefix of the page cache's Redis keys
@@ -102,6 +98,10 @@ class SearchSettings(BaseModel):
     # doubles from outage_backoff_s, and the wait above) up to this many times, then kept as it is
     outage_retries: int = 3
     outage_backoff_s: float = 5.0
+
+    def job_defaults(self) -> JobSpec:
+        """The spec a job gets for every knob its submission leaves out."""
+        return JobSpec(**{name: getattr(self, name) for name in JobSpec.model_fields})
 
 
 class LocalLLMSettings(BaseModel):

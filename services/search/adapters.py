@@ -116,9 +116,12 @@ async def _batch(log: CallLog, role: str, batch: Batch[Any, Any], requests: list
 class ServiceProposer:
     """``Proposer`` over ``propose(PolicyRequest)``: a ``PolicyClient`` method or ``Policy.propose``."""
 
-    def __init__(self, propose: Callable[[PolicyRequest], Awaitable[PolicyResponse]], log: CallLog) -> None:
+    def __init__(
+        self, propose: Callable[[PolicyRequest], Awaitable[PolicyResponse]], log: CallLog, k: int
+    ) -> None:
         self._propose = propose
         self._log = log
+        self._k = k
 
     async def propose(self, state: NodeState) -> Proposal:
         request = PolicyRequest(
@@ -126,7 +129,7 @@ class ServiceProposer:
             observation=state.observation,
             url=state.url,
             history=state.history,
-            k=state.k,
+            k=self._k,
             seed=state.seed,
         )
         started = time.perf_counter()
@@ -215,19 +218,19 @@ class ServiceReflector:
         return response
 
 
-def http_models(policy: Any, world_model: Any, reward: Any, log: CallLog) -> Models:
+def http_models(policy: Any, world_model: Any, reward: Any, log: CallLog, k: int) -> Models:
     """Models over the three HTTP clients (``PolicyClient``, ``WorldModelClient``, ``RewardClient``)."""
     return Models(
-        proposer=ServiceProposer(policy.propose, log),
+        proposer=ServiceProposer(policy.propose, log, k),
         predictor=ServicePredictor(world_model.predict_batch, log),
         scorer=ServiceScorer(reward.score_batch, log),
     )
 
 
-def role_models(policy: Any, world_model: Any, reward: Any, log: CallLog) -> Models:
+def role_models(policy: Any, world_model: Any, reward: Any, log: CallLog, k: int) -> Models:
     """Models over in-process role objects (``Policy``, ``WorldModel``, ``Reward``): no HTTP at all."""
     return Models(
-        proposer=ServiceProposer(policy.propose, log),
+        proposer=ServiceProposer(policy.propose, log, k),
         predictor=ServicePredictor(lambda reqs: gather_batch(world_model.predict, reqs), log),
         scorer=ServiceScorer(lambda reqs: gather_batch(reward.score, reqs), log),
     )

@@ -16,6 +16,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from common.db import CallOutcome, Job, JobStatus, ModelCall, Node, Trajectory, transaction
 from common.db.base import utcnow
+from common.job_spec import SearchOptions, resolve
 from common.observation import parse_observation
 from common.settings import Settings
 from services.search.schemas import (
@@ -28,7 +29,6 @@ from services.search.schemas import (
     Progress,
     RejectedConfig,
     RoleCost,
-    SearchOptions,
     TrajectoryList,
     TrajectoryStepView,
     TrajectoryView,
@@ -121,7 +121,7 @@ class JobService:
 
     def _create(self, requests: list[tuple[JobCreate, dict[str, Any] | None]]) -> list[JobSummary]:
         """Store the jobs, then queue them; a job the broker refuses is failed with the reason."""
-        search = self.settings.search
+        defaults = self.settings.search.job_defaults()
         with transaction(self.sessions) as session:
             rows = [
                 Job(
@@ -130,9 +130,7 @@ class JobService:
                     start_observation=req.observation,
                     task_id=req.task_id,
                     task_config=config,
-                    settings=SearchOptions.model_validate(req.model_dump()).resolve(
-                        search, self.settings.policy.k
-                    ),
+                    settings=resolve(defaults, req).model_dump(),
                 )
                 for req, config in requests
             ]

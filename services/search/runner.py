@@ -27,6 +27,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from common.cache import MemoryPageCache, RedisPageCache
 from common.db import JobStatus, make_engine, session_factory
+from common.job_spec import InvalidSpec
 from common.settings import Settings
 from services._client import ServiceError
 from services.policy.client import PolicyClient
@@ -50,9 +51,6 @@ from services.world_model.client import WorldModelClient
 
 log = logging.getLogger(__name__)
 
-# Job settings that shape trajectory extraction rather than the search itself.
-EXTRACTION_KEYS = ("trajectory_threshold",)
-
 
 @dataclass
 class JobKit:
@@ -64,7 +62,7 @@ class JobKit:
     ready: Callable[[], Awaitable[None]] | None = None  # waits until the model services answer
 
 
-Extract = Callable[[Tree, ClaimedJob, JobKit, float], Awaitable[list[dict[str, Any]]]]
+Extract = Callable[[Tree, ClaimedJob, JobKit], Awaitable[list[dict[str, Any]]]]
 OpenKit = Callable[[ClaimedJob, CallLog], AbstractAsyncContextManager[JobKit]]
 
 
@@ -98,11 +96,6 @@ class RunResult:
         return self.wall_s - self.model_wait_s
 
 
-def mcts_config(settings: Settings, job_settings: dict[str, Any]) -> MCTSConfig:
-    overrides = {k: v for k, v in job_settings.items() if k not in EXTRACTION_KEYS}
-    return MCTSConfig.from_settings(settings.search, **overrides)
-
-
 def _progress(claim: ClaimedJob, tree: Tree) -> SearchProgress:
     return SearchProgress(
         iterations=claim.iterations,
@@ -128,16 +121,13 @@ async def run_job(job_id: str, env: RunnerEnvironment, *, worker_id: str = "loca
     calls = CallLog()
     try:
         tree = env.store.load_tree(job_id, claim.objective)
-        config = mcts_config(env.settings, claim.settings)
+        config = MCTSConfig.of(claim.spec)
         async with env.open_kit(claim, calls) as kit:
             stop = await _search(env.store, claim, tree, config, kit, calls, result, env.settings)
             trajectories = None
             if stop != StopReason.CANCELLED and env.extract is not None:
                 started = time.perf_counter()
-                threshold = float(
-                    claim.settings.get("trajectory_threshold", env.settings.search.trajectory_threshold)
-                )
-                trajectories = await env.extract(tree, claim, kit, threshold)
+                trajectories = await env.extract(tree, claim, kit)
                 result.extraction_s = time.perf_counter() - started
         status = JobStatus.CANCELLED if stop == StopReason.CANCELLED else JobStatus.SUCCEEDED
         env.store.finish(
@@ -147,7 +137,7 @@ async def run_job(job_id: str, env: RunnerEnvironment, *, worker_id: str = "loca
     except LeaseLost as exc:
         log.warning("%s; this delivery stops without writing", exc)
         result.status = "lease_lost"
-    except (ModelServiceDown, ModelServiceRefused) as exc:  # a setting to fix: the message says which
+    except (ModelServiceDown, ModelServiceRefused, InvalidSpec) as exc:  # the message says what to fix
         log.error("job %s failed: %s", job_id, exc)
         _record_failure(env, job_id, claim.lease, str(exc), result)
     except Exception as exc:
@@ -385,7 +375,7 @@ def http_environment(
             await require_services(clients, s)
             async with open_cache(s, claim, await world_model_identity(world, s)) as cache:
                 yield JobKit(
-                    models=http_models(policy, world, reward, calls),
+                    models=http_models(policy, world, reward, calls, claim.spec.k),
                     cache=cache,
                     reflector=ServiceReflector(reward.reflect, calls),
                     ready=lambda: require_services(clients, s),
@@ -420,7 +410,7 @@ def local_environment(
     @asynccontextmanager
     async def open_kit(claim: ClaimedJob, calls: CallLog) -> AsyncIterator[JobKit]:
         yield JobKit(
-            models=role_models(policy, world_model, reward, calls),
+            models=role_models(policy, world_model, reward, calls, claim.spec.k),
             cache=cache_factory(claim) if cache_factory else None,
             reflector=ServiceReflector(reward.reflect, calls),
         )
@@ -430,11 +420,9 @@ def local_environment(
     )
 
 
-async def extract_trajectories(
-    tree: Tree, claim: ClaimedJob, kit: JobKit, threshold: float
-) -> list[dict[str, Any]]:
+async def extract_trajectories(tree: Tree, claim: ClaimedJob, kit: JobKit) -> list[dict[str, Any]]:
     """Valuable and rollback trajectories as rows: one chat (policy prompt + answer) per step."""
-    config = ExtractionConfig(trajectory_threshold=threshold, seed=int(claim.settings.get("seed") or 0))
+    config = ExtractionConfig.of(claim.spec)
     result = await extract(tree, config, kit.reflector)
     for error in result.errors:
         log.warning("job %s: %s", claim.id, error)

@@ -1,8 +1,7 @@
 """The search REST API's request and response bodies.
 
-A job's ``settings`` are resolved once, at submission, from the service defaults and the request's
-overrides, and stored with the job: a job runs with the budgets it was submitted with, whatever the
-worker's own defaults are when it is picked up (or picked up again after a crash).
+A job's knobs are the job spec's (``common.job_spec``): a submission overrides some of them
+(``SearchOptions``), the resolved spec is stored with the job and shown as its ``settings``.
 """
 
 from __future__ import annotations
@@ -12,8 +11,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import AfterValidator, BaseModel, Field
 
-from common.schemas import Seed
-from common.settings import SearchSettings
+from common.job_spec import SearchOptions
 
 JobStatusName = Literal["queued", "running", "succeeded", "failed", "cancelled"]
 
@@ -26,43 +24,6 @@ def storable(value: str) -> str:
 
 
 StoredText = Annotated[str, AfterValidator(storable)]
-
-
-class Budgets(BaseModel):
-    """Per-job overrides of the search defaults; the search stops at the first budget reached."""
-
-    iterations: int | None = Field(default=None, ge=1, le=100_000)
-    max_depth: int | None = Field(default=None, ge=1, le=100)
-    wall_time_s: float | None = Field(default=None, gt=0, le=7 * 24 * 3600)
-    max_tokens: int | None = Field(default=None, ge=1)
-
-
-class SearchOptions(Budgets):
-    """Budgets plus the knobs that shape one search."""
-
-    seed: Seed | None = None
-    k: int | None = Field(default=None, ge=1, le=32, description="distinct candidate actions per expansion")
-    exploration: float | None = Field(default=None, ge=0.0, le=100.0, description="UCB epsilon")
-    value_threshold: float | None = Field(default=None, ge=0.0, le=1.0)
-    trajectory_threshold: float | None = Field(default=None, ge=0.0, le=1.0)
-    stop_at_goal: bool | None = Field(default=None, description="end the search at the first goal leaf")
-
-    def resolve(self, defaults: SearchSettings, k_default: int) -> dict[str, Any]:
-        """The settings stored with the job: every knob has a value."""
-        chosen = self.model_dump(exclude_none=True)
-        base = {
-            "iterations": defaults.iterations,
-            "max_depth": defaults.max_depth,
-            "wall_time_s": defaults.wall_time_s,
-            "max_tokens": defaults.max_tokens,
-            "seed": defaults.seed,
-            "k": k_default,
-            "exploration": defaults.exploration,
-            "value_threshold": defaults.value_threshold,
-            "trajectory_threshold": defaults.trajectory_threshold,
-            "stop_at_goal": False,
-        }
-        return base | chosen
 
 
 class JobCreate(SearchOptions):
@@ -120,7 +81,7 @@ class JobSummary(BaseModel):
 
 
 class JobDetail(JobSummary):
-    settings: dict[str, Any]
+    settings: dict[str, Any] = Field(description="the job spec as stored (every knob of JobSpec)")
     attempts: int
     worker_id: str | None
     started_at: datetime | None

@@ -29,6 +29,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from common.db import CallOutcome, Job, JobStatus, ModelCall, Node, Trajectory, transaction
 from common.db.base import utcnow
+from common.job_spec import JobSpec, stored_spec
 from common.schemas import Usage
 from services.search.mcts import IterationReport, Tree
 from services.search.mcts import Node as TreeNode
@@ -68,6 +69,11 @@ class ClaimedJob:
     cache_hits: int
     cache_misses: int
     resumed: bool
+
+    @property
+    def spec(self) -> JobSpec:
+        """The job's knobs as stored; ``InvalidSpec`` when the row does not validate."""
+        return stored_spec(self.settings)
 
 
 @dataclass

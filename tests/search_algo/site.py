@@ -19,8 +19,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from common.cache import MemoryPageCache
+from common.job_spec import JobSpec
 from common.schemas import Candidate, Usage
-from services.search.mcts import Models, NodeState, Prediction, Proposal, Score, ScoreInput
+from services.search.mcts import MCTSConfig, Models, NodeState, Prediction, Proposal, Score, ScoreInput
 
 ADMIN = "http://ec2-3-14-123-57.us-east-2.compute.amazonaws.com:7780/admin"
 OBJECTIVE = "What is the top-5 best-selling brand in Year 2021"
@@ -181,3 +182,8 @@ def scripted_models(site: Site) -> Models:
 def page_cache() -> MemoryPageCache:
     """The real in-memory page cache, scoped to one test job."""
     return MemoryPageCache(world_model_id="scripted-site", job_id=uuid.uuid4().hex)
+
+
+def mcts_config(**knobs: object) -> MCTSConfig:
+    """The search's view of a job spec with these knobs (the others at their defaults)."""
+    return MCTSConfig.of(JobSpec(**knobs))

@@ -12,10 +12,11 @@ from example_site import scripted as replies
 from services.policy.role import Policy
 from services.reward.role import Reward
 from services.search.adapters import CallLog, role_models
-from services.search.mcts import MCTSConfig, search
+from services.search.mcts import search
 from services.world_model.role import WorldModel
 
 from .golden import canonical, load_golden
+from .site import mcts_config
 
 
 def example_search(**knobs):
@@ -26,9 +27,10 @@ def example_search(**knobs):
         WorldModel(ScriptedBackend(replies.world_model), WorldModelSettings()),
         Reward(ScriptedBackend(replies.reward), RewardSettings()),
         CallLog(),
+        knobs.pop("k", 3),
     )
     cache = MemoryPageCache(world_model_id="scripted/example-site-world_model", job_id="golden")
-    config = MCTSConfig(**knobs)
+    config = mcts_config(**knobs)
     return asyncio.run(search(site.task.intent, page.text, site.task.start_url, models, config, cache))
 
 

@@ -16,6 +16,7 @@ import pytest
 
 from common.db import Job, Trajectory, session_factory, transaction
 from common.db.session import make_engine
+from common.job_spec import JobSpec
 from common.llm.scripted import ScriptedBackend
 from common.schemas import Usage
 from common.settings import RewardSettings, Settings
@@ -91,7 +92,7 @@ def judge() -> Reward:
 
 
 def extracted(tree: Tree):
-    return asyncio.run(extract(tree, ExtractionConfig(), judge()))
+    return asyncio.run(extract(tree, ExtractionConfig.of(JobSpec()), judge()))
 
 
 def test_sft_records_send_a_shared_step_once():
@@ -142,7 +143,7 @@ def claim() -> ClaimedJob:
 def test_the_rest_export_sends_a_shared_step_once_per_job(sessions):
     tree = shared_prefix_tree()
     kit = JobKit(models=None, cache=None, reflector=judge())  # type: ignore[arg-type]  # no search here
-    rows = asyncio.run(extract_trajectories(tree, claim(), kit, 0.7))
+    rows = asyncio.run(extract_trajectories(tree, claim(), kit))
     assert sum(len(r["messages"]) for r in rows) == 9
     with transaction(sessions) as session:
         jobs = [Job(objective=OBJECTIVE, start_observation=HOME, task_id=f"t{i}") for i in range(2)]

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 
+from common.job_spec import JobSpec
 from common.llm.scripted import ScriptedBackend
 from common.settings import RewardSettings
 from services.reward.role import Reward
@@ -67,7 +68,7 @@ def tree_with_siblings(root_url: str, p_url: str, other_url: str) -> tuple[Tree,
 
 
 def rollback_sources(tree: Tree) -> set[int]:
-    result = asyncio.run(extract(tree, ExtractionConfig(), judge()))
+    result = asyncio.run(extract(tree, ExtractionConfig.of(JobSpec()), judge()))
     assert not result.errors
     return {t.failed_node for t in result.rollback}
 

@@ -11,9 +11,9 @@ from __future__ import annotations
 import asyncio
 import re
 
-from services.search.mcts import MCTSConfig, search
+from services.search.mcts import search
 
-from .site import OBJECTIVE, Edge, Site, page_cache, scripted_models
+from .site import OBJECTIVE, Edge, Site, mcts_config, page_cache, scripted_models
 
 
 def test_a_go_back_to_the_start_url_gets_the_real_start_page(site):
@@ -27,7 +27,7 @@ def test_a_go_back_to_the_start_url_gets_the_real_start_page(site):
             here.root.observation,
             here.root.url,
             scripted_models(here),
-            MCTSConfig(iterations=6, seed=0),
+            mcts_config(iterations=6, seed=0),
             page_cache(),
         )
     )

@@ -6,7 +6,9 @@ import asyncio
 from collections import Counter
 
 import pytest
+from pydantic import ValidationError
 
+from common.job_spec import JobSpec, SearchOptions, resolve
 from common.schemas import Candidate
 from common.settings import SearchSettings
 from services.search.mcts import (
@@ -34,6 +36,7 @@ from .site import (
     ScriptedPredictor,
     ScriptedProposer,
     ScriptedScorer,
+    mcts_config,
     page_cache,
     scripted_models,
 )
@@ -70,7 +73,7 @@ def goal_nodes(tree):
 
 
 def test_search_finds_the_goal_three_steps_deep_within_twelve_iterations(site):
-    config = MCTSConfig(k=3, iterations=12, max_depth=6, seed=7)
+    config = mcts_config(k=3, iterations=12, max_depth=6, seed=7)
     tree, reason, progress, _ = run(drive(site, config, cache=page_cache()))
     goals = goal_nodes(tree)
     assert goals, "no goal leaf within 12 iterations"
@@ -81,7 +84,7 @@ def test_search_finds_the_goal_three_steps_deep_within_twelve_iterations(site):
 
 
 def test_stop_at_goal_ends_the_search_at_the_first_goal_leaf(site):
-    config = MCTSConfig(iterations=50, stop_at_goal=True, seed=1)
+    config = mcts_config(iterations=50, stop_at_goal=True, seed=1)
     tree, reason, progress, reports = run(drive(site, config))
     assert reason == StopReason.GOAL
     assert len(goal_nodes(tree)) == 1 and reports[-1].goals == 1
@@ -90,7 +93,7 @@ def test_stop_at_goal_ends_the_search_at_the_first_goal_leaf(site):
 
 def test_every_iteration_keeps_the_tree_invariants_on_a_longer_search(site):
     # drive() checks the invariants after each iteration; here the tree also exhausts itself.
-    config = MCTSConfig(iterations=60, max_depth=8, seed=3)
+    config = mcts_config(iterations=60, max_depth=8, seed=3)
     tree, reason, progress, _ = run(drive(site, config, cache=page_cache()))
     assert reason == StopReason.EXHAUSTED and progress.iterations < 60
     assert all(n.terminal or n.unexpandable_reason or n.expanded for n in tree)
@@ -101,7 +104,7 @@ def test_every_iteration_keeps_the_tree_invariants_on_a_longer_search(site):
 
 def test_stop_actions_are_leaves_on_the_parent_page_without_a_world_model_call(site):
     models = scripted_models(site)
-    tree, *_ = run(drive(site, MCTSConfig(iterations=4, seed=0), models=models))
+    tree, *_ = run(drive(site, mcts_config(iterations=4, seed=0), models=models))
     stops = [n for n in tree if n.action and n.action.startswith("stop")]
     assert stops and all(n.terminal_reason == TerminalReason.STOP and not n.expanded for n in stops)
     for n in stops:
@@ -111,7 +114,7 @@ def test_stop_actions_are_leaves_on_the_parent_page_without_a_world_model_call(s
 
 def test_one_batched_call_per_role_per_expansion(site):
     models = scripted_models(site)
-    tree, _, progress, reports = run(drive(site, MCTSConfig(iterations=6, seed=2), models=models))
+    tree, _, progress, reports = run(drive(site, mcts_config(iterations=6, seed=2), models=models))
     expansions = sum(1 for r in reports if r.new_nodes)
     assert len(models.proposer.calls) == progress.iterations
     assert len(models.predictor.calls) == expansions and len(models.scorer.calls) == expansions
@@ -119,7 +122,7 @@ def test_one_batched_call_per_role_per_expansion(site):
     state = models.proposer.calls[-1]
     node = tree[state.node_id]
     assert state.history == tree.history(node.id) and state.url_history == tree.url_history(node.id)
-    assert state.k == 3 and state.objective == OBJECTIVE
+    assert state.objective == OBJECTIVE
 
 
 def test_all_children_at_value_zero_do_not_crash_and_ties_fall_to_the_generator(site):
@@ -128,7 +131,7 @@ def test_all_children_at_value_zero_do_not_crash_and_ties_fall_to_the_generator(
             return [s.__class__(1, "useless", 0.0, s.usage) for s in await super().score(objective, items)]
 
     models = Models(ScriptedProposer(site), ScriptedPredictor(site), ZeroScorer(site))
-    tree, reason, progress, _ = run(drive(site, MCTSConfig(iterations=8, seed=5), models=models))
+    tree, reason, progress, _ = run(drive(site, mcts_config(iterations=8, seed=5), models=models))
     assert reason == StopReason.ITERATIONS and progress.iterations == 8
     assert all(n.value == 0.0 for n in tree) and not goal_nodes(tree)
     assert len(tree) > 8
@@ -140,7 +143,7 @@ def test_no_candidates_marks_the_node_and_the_tree_is_exhausted(site):
             return Proposal(candidates=[], error="shortfall: 0 of 3 replies parsed")
 
     models = Models(EmptyProposer(), ScriptedPredictor(site), ScriptedScorer(site))
-    tree, reason, progress, _ = run(drive(site, MCTSConfig(iterations=5), models=models))
+    tree, reason, progress, _ = run(drive(site, mcts_config(iterations=5), models=models))
     assert reason == StopReason.EXHAUSTED and progress.iterations == 1 and len(tree) == 1
     assert tree.root.unexpandable_reason == "no valid candidates (shortfall: 0 of 3 replies parsed)"
     assert tree.root.visits == 1 and not tree.root.expanded
@@ -160,7 +163,7 @@ def test_malformed_and_duplicate_candidates_are_dropped(site):
             return Proposal(candidates=[Candidate(action=a) for a in actions])
 
     models = Models(SloppyProposer(), ScriptedPredictor(site), ScriptedScorer(site))
-    tree, *_ = run(drive(site, MCTSConfig(iterations=1), models=models))
+    tree, *_ = run(drive(site, mcts_config(iterations=1), models=models))
     assert [c.action for c in tree.children(0)] == ["click [1173]", "stop [N/A]"]
 
     class GarbageProposer:
@@ -168,7 +171,7 @@ def test_malformed_and_duplicate_candidates_are_dropped(site):
             return Proposal(candidates=[Candidate(action="klick [3]"), Candidate(action="")])
 
     models = Models(GarbageProposer(), ScriptedPredictor(site), ScriptedScorer(site))
-    tree, reason, *_ = run(drive(site, MCTSConfig(iterations=3), models=models))
+    tree, reason, *_ = run(drive(site, mcts_config(iterations=3), models=models))
     assert (
         tree.root.unexpandable_reason == "no valid candidates (2 malformed)"
         and reason == StopReason.EXHAUSTED
@@ -190,7 +193,7 @@ def test_a_policy_answering_nonsense_marks_the_node_instead_of_crashing(site):
     }
     for reason, answer in cases.items():
         models = Models(FakeNonsensePolicy(answer), ScriptedPredictor(site), ScriptedScorer(site))
-        tree, stop, *_ = run(drive(site, MCTSConfig(iterations=3), models=models))
+        tree, stop, *_ = run(drive(site, mcts_config(iterations=3), models=models))
         assert tree.root.unexpandable_reason == reason and stop == StopReason.EXHAUSTED
 
 
@@ -199,7 +202,7 @@ def test_a_broken_cache_degrades_to_no_cache(site):
         async def get_or_set(self, url, page):
             raise ConnectionError("redis down")
 
-    tree, _, progress, _ = run(drive(site, MCTSConfig(iterations=30, seed=0), cache=FakeDownCache()))
+    tree, _, progress, _ = run(drive(site, mcts_config(iterations=30, seed=0), cache=FakeDownCache()))
     assert goal_nodes(tree) and progress.cache_hits == 0 and progress.cache_misses > 0
 
 
@@ -211,7 +214,7 @@ def test_a_raising_policy_marks_the_node_and_the_search_continues_elsewhere(site
             return await super().propose(state)
 
     models = Models(FakeFlakyPolicy(site), ScriptedPredictor(site), ScriptedScorer(site))
-    tree, reason, _, _ = run(drive(site, MCTSConfig(iterations=20, seed=4), models=models))
+    tree, reason, _, _ = run(drive(site, mcts_config(iterations=20, seed=4), models=models))
     broken = [n for n in tree if n.url == site.pages["product"].url and n.unexpandable_reason]
     assert broken and all(
         n.unexpandable_reason == "policy failed: RuntimeError: policy service returned 502" for n in broken
@@ -226,7 +229,7 @@ def test_a_failing_world_model_records_failed_children_and_keeps_the_stop_child(
             raise ConnectionError("world model unreachable")
 
     models = Models(ScriptedProposer(site), FakeDownWorldModel(), ScriptedScorer(site))
-    tree, reason, progress, _ = run(drive(site, MCTSConfig(iterations=5), models=models))
+    tree, reason, progress, _ = run(drive(site, mcts_config(iterations=5), models=models))
     failed = [c for c in tree.children(0) if c.failed]
     assert [c.action for c in failed] == ["click [1173]", "click [12]"]
     assert all(c.reason == "world model failed: ConnectionError: world model unreachable" for c in failed)
@@ -247,7 +250,7 @@ def test_every_child_failing_marks_the_parent_unexpandable(site):
             return Proposal([c for c in p.candidates if not c.action.startswith("stop")], p.usage)
 
     models = Models(NoStopProposer(site), FakeDownWorldModel(), ScriptedScorer(site))
-    tree, reason, *_ = run(drive(site, MCTSConfig(iterations=5), models=models))
+    tree, reason, *_ = run(drive(site, mcts_config(iterations=5), models=models))
     assert tree.root.expanded and len(tree) == 3 and tree.root.value == 0.0
     assert tree.root.unexpandable_reason.startswith("every child failed (world model failed: ConnectionError")
     assert reason == StopReason.EXHAUSTED
@@ -272,7 +275,7 @@ def test_partial_world_model_and_reward_failures_fail_only_those_children(site):
             ]
 
     models = Models(ScriptedProposer(site), FakeFlakyWorldModel(site), FakeFlakyReward(site))
-    tree, reason, *_ = run(drive(site, MCTSConfig(iterations=10, seed=0), models=models))
+    tree, reason, *_ = run(drive(site, mcts_config(iterations=10, seed=0), models=models))
     by_reason = Counter(n.reason for n in tree if n.failed)
     assert by_reason["world model failed: ValueError: garbage page"] == 1
     assert by_reason["reward model failed: RuntimeError: judge timed out"] == 1
@@ -296,7 +299,7 @@ def test_scores_outside_zero_one_and_short_batches_are_failures(site):
     tree, *_ = run(
         drive(
             site,
-            MCTSConfig(iterations=1),
+            mcts_config(iterations=1),
             models=Models(ScriptedProposer(site), ScriptedPredictor(site), FakeBadValues(site)),
         )
     )
@@ -304,7 +307,7 @@ def test_scores_outside_zero_one_and_short_batches_are_failures(site):
     tree, *_ = run(
         drive(
             site,
-            MCTSConfig(iterations=1),
+            mcts_config(iterations=1),
             models=Models(ScriptedProposer(site), FakeShortWorldModel(site), ScriptedScorer(site)),
         )
     )
@@ -313,7 +316,7 @@ def test_scores_outside_zero_one_and_short_batches_are_failures(site):
 
 
 def test_the_same_seed_gives_the_same_tree_node_for_node(site):
-    config = MCTSConfig(iterations=15, seed=11)
+    config = mcts_config(iterations=15, seed=11)
     first, *_ = run(drive(site, config, cache=page_cache()))
     second, *_ = run(drive(site, config, cache=page_cache()))
     assert first.to_dict() == second.to_dict()
@@ -327,17 +330,17 @@ def test_different_seeds_break_ties_differently(site):
     shapes = set()
     for seed in range(6):
         models = Models(ScriptedProposer(site), ScriptedPredictor(site), FlatScorer(site))
-        tree, *_ = run(drive(site, MCTSConfig(iterations=4, seed=seed), models=models))
+        tree, *_ = run(drive(site, mcts_config(iterations=4, seed=seed), models=models))
         shapes.add(tuple((n.parent_id, n.action) for n in tree))
     assert len(shapes) > 1
 
 
 def test_a_resumed_tree_continues_exactly_like_an_uninterrupted_one(site):
-    config = MCTSConfig(iterations=14, seed=9)
+    config = mcts_config(iterations=14, seed=9)
     whole, *_ = run(drive(site, config, cache=page_cache()))
 
     cache = page_cache()
-    part, _, progress, _ = run(drive(site, MCTSConfig(iterations=6, seed=9), cache=cache))
+    part, _, progress, _ = run(drive(site, mcts_config(iterations=6, seed=9), cache=cache))
     stored = Tree.from_dict(part.to_dict())  # what the store would rebuild from its rows
     resumed, *_ = run(drive(site, config, cache=cache, tree=stored, start=progress.iterations))
     assert resumed.to_dict() == whole.to_dict()
@@ -345,7 +348,7 @@ def test_a_resumed_tree_continues_exactly_like_an_uninterrupted_one(site):
 
 def test_two_branches_reaching_one_url_share_the_first_page(site):
     cache = page_cache()
-    tree, _, progress, reports = run(drive(site, MCTSConfig(iterations=30, seed=0), cache=cache))
+    tree, _, progress, reports = run(drive(site, mcts_config(iterations=30, seed=0), cache=cache))
     product = [n for n in tree if n.url == site.pages["product"].url and n.action == "click [1173]"]
     assert len(product) == 2 and product[0].parent_id != product[1].parent_id
     # the sales-menu branch imagined another page for this URL; the first page generated won
@@ -356,13 +359,13 @@ def test_two_branches_reaching_one_url_share_the_first_page(site):
 
 
 def test_without_a_cache_the_second_branch_keeps_its_own_page(site):
-    tree, _, progress, _ = run(drive(site, MCTSConfig(iterations=30, seed=0), cache=None))
+    tree, _, progress, _ = run(drive(site, mcts_config(iterations=30, seed=0), cache=None))
     pages = {n.observation for n in tree if n.url == site.pages["product"].url and n.action == "click [1173]"}
     assert len(pages) == 2 and progress.cache_hits == progress.cache_misses == 0
 
 
 def test_max_depth_makes_leaves_and_ends_the_search_with_max_depth(site):
-    config = MCTSConfig(iterations=100, max_depth=2, seed=0)
+    config = mcts_config(iterations=100, max_depth=2, seed=0)
     tree, reason, *_ = run(drive(site, config))
     assert max(n.depth for n in tree) == 2
     assert any(n.terminal_reason == TerminalReason.MAX_DEPTH for n in tree)
@@ -370,7 +373,7 @@ def test_max_depth_makes_leaves_and_ends_the_search_with_max_depth(site):
 
 
 def test_token_budget_stops_after_the_iteration_that_crosses_it(site):
-    config = MCTSConfig(iterations=100, max_tokens=12_000, seed=0)
+    config = mcts_config(iterations=100, max_tokens=12_000, seed=0)
     _, reason, progress, reports = run(drive(site, config))
     assert reason == StopReason.TOKENS
     assert progress.total_tokens >= 12_000
@@ -378,14 +381,14 @@ def test_token_budget_stops_after_the_iteration_that_crosses_it(site):
 
 
 def test_iteration_budget_runs_exactly_that_many_iterations(site):
-    _, reason, progress, reports = run(drive(site, MCTSConfig(iterations=3, seed=0)))
+    _, reason, progress, reports = run(drive(site, mcts_config(iterations=3, seed=0)))
     assert reason == StopReason.ITERATIONS and progress.iterations == 3 and len(reports) == 3
-    _, reason, progress, _ = run(drive(site, MCTSConfig(iterations=0)))
-    assert reason == StopReason.ITERATIONS and progress.iterations == 0
+    with pytest.raises(ValidationError, match="iterations"):
+        mcts_config(iterations=0)  # a job expands at least one leaf
 
 
 def test_check_budget_order_and_each_reason():
-    config = MCTSConfig(iterations=10, max_tokens=100, wall_time_s=5.0, stop_at_goal=True)
+    config = mcts_config(iterations=10, max_tokens=100, wall_time_s=5.0, stop_at_goal=True)
     assert check_budget(SearchProgress(), config) is None
     assert check_budget(SearchProgress(elapsed_s=5.0), config) == StopReason.WALL_TIME
     from common.schemas import Usage
@@ -396,7 +399,7 @@ def test_check_budget_order_and_each_reason():
     assert (
         check_budget(SearchProgress(goals=1, tree_stop=StopReason.EXHAUSTED), config) == StopReason.EXHAUSTED
     )
-    no_goal_stop = MCTSConfig(stop_at_goal=False)
+    no_goal_stop = mcts_config(stop_at_goal=False)
     assert check_budget(SearchProgress(goals=3), no_goal_stop) is None
 
 
@@ -408,7 +411,7 @@ def test_search_convenience_loop_wall_time_cancel_and_callbacks(site):
             site.root.observation,
             site.root.url,
             models,
-            MCTSConfig(wall_time_s=0.0),
+            mcts_config(wall_time_s=1e-9),
             page_cache(),
         )
     )
@@ -425,7 +428,7 @@ def test_search_convenience_loop_wall_time_cancel_and_callbacks(site):
             site.root.observation,
             site.root.url,
             scripted_models(site),
-            MCTSConfig(iterations=20),
+            mcts_config(iterations=20),
             page_cache(),
             on_iteration=on_iteration,
             should_cancel=lambda: len(seen) >= 2,
@@ -442,7 +445,7 @@ def test_search_convenience_loop_wall_time_cancel_and_callbacks(site):
             site.root.observation,
             site.root.url,
             scripted_models(site),
-            MCTSConfig(),
+            mcts_config(),
             None,
             should_cancel=cancelled,
         )
@@ -456,7 +459,7 @@ def test_select_prefers_unexpanded_children_then_ucb(site):
     a = tree.add_child(0, action="click [1]", reward_value=0.9, value=0.9, visits=4, expanded=True)
     tree.add_child(a.id, action="click [2]", reward_value=0.5, value=0.5, visits=1)
     b = tree.add_child(0, action="click [3]", reward_value=0.1, value=0.1, visits=1)
-    config = MCTSConfig(exploration=1.0)
+    config = mcts_config(exploration=1.0)
     assert select(tree, config, iteration_rng(0, 0)).id == b.id  # unexpanded first, despite its value
     b.expanded = True
     b.unexpandable_reason = "no valid candidates"
@@ -468,25 +471,27 @@ def test_ucb_ties_are_broken_by_the_iteration_generator():
     tree.root.expanded, tree.root.visits = True, 1
     for i in range(4):
         tree.add_child(0, action=f"click [{i}]", reward_value=0.5, value=0.5, visits=1)
-    config = MCTSConfig()
+    config = mcts_config()
     picks = {select(tree, config, iteration_rng(seed, 0)).id for seed in range(20)}
     assert len(picks) > 1
     assert select(tree, config, iteration_rng(3, 2)).id == select(tree, config, iteration_rng(3, 2)).id
 
 
-def test_config_from_settings_takes_defaults_and_refuses_unknown_options():
+def test_the_search_config_is_the_job_specs_view_and_the_spec_holds_the_bounds():
     settings = SearchSettings(iterations=7, max_depth=4, exploration=0.7)
-    config = MCTSConfig.from_settings(settings, k=5)
-    assert (config.iterations, config.max_depth, config.exploration, config.k) == (7, 4, 0.7, 5)
-    with pytest.raises(ValueError, match="unknown search options"):
-        MCTSConfig.from_settings(settings, depth=3)
-    with pytest.raises(ValueError, match="k must be"):
-        MCTSConfig(k=0)
-    bad = {"iterations": "3", "stop_at_goal": 1, "k": True, "max_tokens": -1, "exploration": None}
+    config = MCTSConfig.of(resolve(settings.job_defaults(), SearchOptions(max_depth=5)))
+    assert (config.iterations, config.max_depth, config.exploration) == (7, 5, 0.7)
+    with pytest.raises(ValidationError, match="k"):
+        JobSpec(k=0)
+    with pytest.raises(ValidationError, match="depth"):
+        JobSpec(depth=3)
+    bad = {"iterations": "three", "k": 1.5, "max_tokens": -1, "exploration": None, "value_threshold": 2}
     for name, value in bad.items():
-        with pytest.raises(ValueError, match=name):
-            MCTSConfig.from_settings(settings, **{name: value})
-    assert MCTSConfig(wall_time_s=3).wall_time_s == 3  # an int is a fine float
+        with pytest.raises(ValidationError, match=name):
+            JobSpec(**{name: value})
+    with pytest.raises(ValidationError, match="max_depth"):
+        SearchSettings(max_depth=0)  # a default out of bounds is refused when the settings load
+    assert JobSpec(wall_time_s=3).wall_time_s == 3  # an int is a fine float
 
 
 class _InPlaceSite:
@@ -518,7 +523,7 @@ def test_an_in_place_change_on_the_same_url_is_not_replaced_by_the_cached_page()
     root = "Tab 0 (current): Home\n\n[1] RootWebArea 'Home' focused: True\n\t[5] link 'List'"
     tree = Tree.new("read the reviews", root, "http://shop.test/")
     cache = page_cache()
-    config = MCTSConfig(iterations=2, seed=0, k=1)
+    config = mcts_config(iterations=2, seed=0, k=1)
     first = run(run_iteration(tree, config, models, cache, 0))
     second = run(run_iteration(tree, config, models, cache, 1))
     (listing,) = first.new_nodes

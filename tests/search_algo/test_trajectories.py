@@ -10,12 +10,13 @@ from collections import Counter
 
 import pytest
 
+from common.job_spec import JobSpec
 from common.llm.scripted import ScriptedBackend
 from common.prompts import policy_messages, policy_reply
 from common.schemas import ReflectionRequest
 from common.settings import RewardSettings
 from services.reward.role import Reward
-from services.search.mcts import MCTSConfig, TerminalReason, Tree, search
+from services.search.mcts import TerminalReason, Tree, search
 from services.search.trajectories import (
     ActionView,
     ExtractionConfig,
@@ -30,7 +31,7 @@ from services.search.trajectories import (
     write_jsonl,
 )
 
-from .site import OBJECTIVE, page_cache, scripted_models
+from .site import OBJECTIVE, mcts_config, page_cache, scripted_models
 
 
 def run(coro):
@@ -71,7 +72,7 @@ def searched(site):
             site.root.observation,
             site.root.url,
             scripted_models(site),
-            MCTSConfig(iterations=30, seed=0),
+            mcts_config(iterations=30, seed=0),
             page_cache(),
         )
     )
@@ -208,7 +209,7 @@ def test_valuable_dfs_finds_the_deepest_valuable_node_of_each_branch_and_traces_
 
 def test_failed_siblings_are_scored_non_stop_nodes_below_the_thresholds():
     tree = Tree.new(OBJECTIVE, "root", "")
-    cfg = ExtractionConfig(trajectory_threshold=0.7, failure_threshold=0.5)
+    cfg = ExtractionConfig.of(JobSpec(trajectory_threshold=0.7, failure_threshold=0.5))
     low = tree.add_child(0, action="click [1]", observation="p", reward_value=0.25, value=0.25)
     mid = tree.add_child(0, action="click [2]", observation="p", reward_value=0.5, value=0.6)
     dead = tree.add_child(
@@ -253,7 +254,7 @@ def test_failed_siblings_are_scored_non_stop_nodes_below_the_thresholds():
 
 def test_rollback_trajectories_from_a_real_search(site, searched):
     reflector = RecordingReflector()
-    result = run(extract(searched, ExtractionConfig(), reflector))
+    result = run(extract(searched, ExtractionConfig.of(JobSpec()), reflector))
     tree = result.pruned.tree
     assert not result.errors and result.usage.calls == len(reflector.requests)
     valuable_paths = [[key(site, tree[n]) for n in t.node_path] for t in result.valuable]
@@ -316,7 +317,7 @@ def test_a_failing_reflection_drops_only_its_rollbacks_and_is_reported(site, sea
                 raise RuntimeError("judge unavailable")
             return await super().reflect(req)
 
-    result = run(extract(searched, ExtractionConfig(), FakeFlakyJudge()))
+    result = run(extract(searched, ExtractionConfig.of(JobSpec()), FakeFlakyJudge()))
     assert len(result.errors) == 2 and all("judge unavailable" in e for e in result.errors)
     assert result.rollback and all(
         not result.pruned.tree[t.failed_node].action.startswith("type") for t in result.rollback
@@ -327,7 +328,7 @@ def test_a_failing_reflection_drops_only_its_rollbacks_and_is_reported(site, sea
 def test_a_tree_without_anything_valuable_gives_no_trajectories():
     tree = Tree.new(OBJECTIVE, "root page", "http://x/")
     tree.add_child(0, action="click [1]", observation="p", reward_value=0.0, value=0.0)
-    result = run(extract(tree, ExtractionConfig(), RecordingReflector()))
+    result = run(extract(tree, ExtractionConfig.of(JobSpec()), RecordingReflector()))
     assert result.valuable == [] and result.rollback == [] and not result.errors
     assert list(sft_records(OBJECTIVE, result.trajectories)) == []
 
@@ -341,7 +342,7 @@ def test_without_a_reflector_there_are_no_rollbacks(searched):
 
 
 def test_jsonl_records_are_the_policy_prompt_and_the_paper_answer(site, searched):
-    result = run(extract(searched, ExtractionConfig(), RecordingReflector()))
+    result = run(extract(searched, ExtractionConfig.of(JobSpec()), RecordingReflector()))
     records = list(sft_records(OBJECTIVE, result.trajectories, job_id="job-1", task_id="7"))
     assert len(records) == sum(len(t.steps) for t in result.trajectories)
     out = io.StringIO()

@@ -104,7 +104,7 @@ def test_worker_command_consumes_the_queue_and_records_a_broken_job_as_failed(pg
                 break
             assert proc.poll() is None and time.monotonic() < deadline, row.status
             time.sleep(0.2)
-        assert "max_depth must be at least 1" in row.error
+        assert "max_depth: Input should be greater than or equal to 1 (got 0)" in row.error
         assert proc.poll() is None  # the worker is still up after the job failed
     finally:
         proc.send_signal(signal.SIGQUIT)

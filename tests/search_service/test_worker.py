@@ -118,7 +118,7 @@ def test_failing_model_calls_are_recorded_and_a_broken_job_fails_without_taking_
     stack.start_worker()
 
     failed = stack.wait(broken.id)
-    assert failed["status"] == "failed" and "k must be at least 1" in failed["error"]
+    assert failed["status"] == "failed" and "k: Input should be greater than or equal to 1" in failed["error"]
     done = stack.wait(job_id)  # the same worker process went on to the next job
     assert stack.workers[0].proc.poll() is None
     assert done["status"] == "succeeded" and done["iterations"] == 12

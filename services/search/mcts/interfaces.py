@@ -19,9 +19,9 @@ class NodeState:
 
     ``history`` holds the steps from the root to this node (each step: the page *before* the
     action, the reasoning and the action). ``url_history`` holds the URLs of the pages before this
-    one, oldest first, so a world model can answer ``go_back``. ``k`` is how many distinct
-    candidates the search wants; ``seed`` comes from the iteration's generator so that
-    deterministic backends give the same answers when a job is resumed.
+    one, oldest first, so a world model can answer ``go_back``. ``seed`` comes from the
+    iteration's generator so that deterministic backends give the same answers when a job is
+    resumed. How many candidates to propose is the proposer's business (the job spec's ``k``).
     """
 
     objective: str
@@ -31,7 +31,6 @@ class NodeState:
     url_history: list[str] = field(default_factory=list)
     node_id: int = 0
     depth: int = 0
-    k: int = 3
     seed: int | None = None
 
 

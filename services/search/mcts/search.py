@@ -148,7 +148,6 @@ def node_state(tree: Tree, node: Node, config: MCTSConfig, seed: int | None) -> 
         url_history=tree.url_history(node.id),
         node_id=node.id,
         depth=node.depth,
-        k=config.k,
         seed=seed,
     )
 

@@ -33,6 +33,7 @@ from typing import Literal, Protocol, runtime_checkable
 
 from common.actions import ActionParseError, ActionType, parse_action
 from common.cache import normalise_url
+from common.job_spec import JobSpec
 from common.schemas import HistoryStep, ReflectionRequest, ReflectionResponse, Usage
 from services.search.mcts.tree import Node, TerminalReason, Tree
 from services.search.trajectories.compare import Comparer
@@ -64,10 +65,16 @@ class Reflector(Protocol):
 
 @dataclass(frozen=True)
 class ExtractionConfig:
-    trajectory_threshold: float = 0.7  # SearchSettings.trajectory_threshold
-    failure_threshold: float = 0.5  # a scored sibling below this is a failure
-    concurrency: int = 8  # reflections in flight at once
-    seed: int = 0  # reflection i of a job gets seed + the failed node's id
+    """The knobs extraction reads: a view of the job spec (defaults and bounds live there)."""
+
+    trajectory_threshold: float
+    failure_threshold: float  # a scored sibling below this is a failure
+    concurrency: int  # reflections in flight at once
+    seed: int  # see services.seeds.reflection_seed
+
+    @classmethod
+    def of(cls, spec: JobSpec) -> ExtractionConfig:
+        return cls(spec.trajectory_threshold, spec.failure_threshold, spec.reflection_concurrency, spec.seed)
 
 
 @dataclass
@@ -288,7 +295,7 @@ async def extract(
     comparer: Comparer | None = None,
 ) -> ExtractionResult:
     """Prune, then valuable trajectories, then (with a reflector) rollback trajectories."""
-    config = config or ExtractionConfig()
+    config = config or ExtractionConfig.of(JobSpec())
     pruned = await prune(tree, comparer)
     valuable = valuable_trajectories(pruned.tree, config.trajectory_threshold)
     result = ExtractionResult(pruned=pruned, valuable=valuable, rollback=[])
