@@ -40,14 +40,12 @@ from common.llm.scripted import ScriptedBackend
 from common.settings import Settings
 from example_site import load_site
 from example_site import scripted as replies
-from services.policy.app import create_app as policy_app
+from services.app import create_app
 from services.policy.role import Policy
-from services.reward.app import create_app as reward_app
 from services.reward.role import Reward
 from services.search.jobs import JobService
 from services.search.runner import RunResult, http_environment, process_sessions, run_job
 from services.search.schemas import JobCreate
-from services.world_model.app import create_app as world_model_app
 from services.world_model.role import WorldModel
 
 
@@ -95,12 +93,18 @@ def model_services(delay_s: float, stack: ExitStack) -> dict[str, str]:
         return DelayedBackend(ScriptedBackend(fn), delay_s)
 
     return {
-        "policy": serve(policy_app(Policy(backend(replies.policy), base.policy), base.policy), stack),
+        "policy": serve(
+            create_app("policy", Policy(backend(replies.policy), base.policy), base.policy), stack
+        ),
         "world_model": serve(
-            world_model_app(WorldModel(backend(replies.world_model), base.world_model), base.world_model),
+            create_app(
+                "world_model", WorldModel(backend(replies.world_model), base.world_model), base.world_model
+            ),
             stack,
         ),
-        "reward": serve(reward_app(Reward(backend(replies.reward), base.reward), base.reward), stack),
+        "reward": serve(
+            create_app("reward", Reward(backend(replies.reward), base.reward), base.reward), stack
+        ),
     }
 
 

@@ -44,13 +44,11 @@ from common.settings import (
     WorldModelSettings,
 )
 from example_site import Site, load_site
-from services.policy.app import create_app_from_settings as policy_app
-from services.reward.app import create_app_from_settings as reward_app
+from services.app import app_from_settings
 from services.search.jobs import JobService
 from services.search.runner import RunnerEnvironment, http_environment, memory_page_cache, run_job
 from services.search.schemas import JobCreate
 from services.search.store import JobStore
-from services.world_model.app import create_app_from_settings as world_model_app
 
 SCRIPTS = "example_site.scripted"
 SMOLLM2 = "SmolLM2-135M-Instruct"
@@ -204,9 +202,13 @@ class LocalServer:
 def start_services(stack: ExitStack, settings: Settings, ports: Ports) -> dict[str, str]:
     """Start the three services; their URLs go into ``settings`` so the clients find them."""
     apps = {
-        "policy": (policy_app(settings.policy), ports.policy, "--policy-port"),
-        "world model": (world_model_app(settings.world_model), ports.world_model, "--world-model-port"),
-        "reward": (reward_app(settings.reward), ports.reward, "--reward-port"),
+        "policy": (app_from_settings("policy", settings.policy), ports.policy, "--policy-port"),
+        "world model": (
+            app_from_settings("world_model", settings.world_model),
+            ports.world_model,
+            "--world-model-port",
+        ),
+        "reward": (app_from_settings("reward", settings.reward), ports.reward, "--reward-port"),
     }
     urls = {}
     for name, (app, port, option) in apps.items():

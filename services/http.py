@@ -1,42 +1,31 @@
-"""What the three model services share: auth, body limit, metrics, error answers, endpoints.
+"""What every HTTP app of the project shares: auth, body limit, metrics, error answers.
 
-Every service is the same shape (one verb, single + batch, health, metrics) over a different role
-object, so the shape lives here once and each ``services/<role>/app.py`` only names its verb.
+The model services (``services.app``) and the search API use the same pieces, so a 401, a 413 or
+a validation error reads the same everywhere.
 
 Errors: every answer that is not a 2xx carries ``ErrorBody`` (``detail`` says what was wrong,
 ``kind`` says which class of problem). Bad input of any sort is a 4xx; a model that keeps
 misbehaving is a 502; a backend that cannot be reached is a 503. A 500 means a bug here.
 """
 
-# No ``from __future__ import annotations`` here: FastAPI reads the endpoint annotations built
-# inside ``add_verb`` at runtime, and they refer to the request models passed in as arguments.
-
-import asyncio
 import logging
 import secrets
 import time
 from collections.abc import Awaitable, Callable
-from contextlib import asynccontextmanager
-from typing import Any, TypeVar
 
 from fastapi import Depends, FastAPI, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse, Response
+from fastapi.responses import JSONResponse
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
-from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, Counter, Histogram, generate_latest
-from pydantic import BaseModel
+from prometheus_client import CollectorRegistry, Counter, Histogram, generate_latest
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from common.llm import LLMBackend, LLMError, LLMRequestError
-from common.schemas import BatchItemResult, BatchRequest, BatchResponse, ErrorBody, Usage
-from common.settings import ServiceSettings
+from common.llm import LLMError, LLMRequestError
+from common.schemas import ErrorBody, Usage
 from services.roles import RoleError, RoleInputError
 
 log = logging.getLogger(__name__)
-
-Req = TypeVar("Req", bound=BaseModel)
-Resp = TypeVar("Resp", bound=BaseModel)
 
 
 class ApiError(Exception):
@@ -322,120 +311,3 @@ def item_error(exc: BaseException, metrics: ServiceMetrics) -> str:
         kind = "internal"
     metrics.error(kind)
     return f"{kind}: {exc}"
-
-
-ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
-    401: {"model": ErrorBody, "description": "missing or wrong bearer token"},
-    413: {"model": ErrorBody, "description": "body or batch too large"},
-    422: {
-        "model": ErrorBody,
-        "description": "the request is invalid (the detail names the field or problem)",
-    },
-    502: {"model": ErrorBody, "description": "the model's output stayed malformed after retries"},
-    503: {"model": ErrorBody, "description": "the model backend could not answer"},
-}
-
-
-# --- the app --------------------------------------------------------------------------------------
-
-
-def create_service_app(
-    *, role: str, title: str, settings: ServiceSettings, backend: LLMBackend, metrics: ServiceMetrics
-) -> FastAPI:
-    """A FastAPI app with health, metrics, limits and error handling; the caller adds its verb."""
-
-    @asynccontextmanager
-    async def lifespan(_: FastAPI):  # type: ignore[no-untyped-def]
-        yield
-        await backend.aclose()
-
-    app = FastAPI(
-        title=title,
-        version="1",
-        lifespan=lifespan,
-        description=f"WebSynthesis {role} service over the `{backend.name}` backend.",
-    )
-    install_error_handlers(app, metrics)
-
-    @app.get("/healthz", tags=["ops"])
-    async def healthz() -> dict[str, str]:
-        return {"status": "ok", "role": role, "backend": backend.name, "model": backend.model}
-
-    @app.get("/metrics", tags=["ops"], response_class=Response)
-    async def prometheus() -> Response:
-        return Response(metrics.render(), media_type=CONTENT_TYPE_LATEST)
-
-    # Added in reverse order of execution: metrics sees everything, including 413s.
-    app.add_middleware(BodySizeLimitMiddleware, max_bytes=settings.max_request_bytes)
-    app.add_middleware(
-        MetricsMiddleware, metrics=metrics, paths=lambda: {getattr(r, "path", "") for r in app.router.routes}
-    )
-    return app
-
-
-def add_verb(
-    app: FastAPI,
-    *,
-    verb: str,
-    call: Callable[[Req], Awaitable[Resp]],
-    request_model: type[Req],
-    response_model: type[Resp],
-    settings: ServiceSettings,
-    metrics: ServiceMetrics,
-    summary: str,
-) -> None:
-    """``POST /v1/<verb>`` and ``POST /v1/<verb>/batch`` over one role method.
-
-    The batch runs its items concurrently (the backend batches or queues them as it can) and fails
-    only the items that fail.
-    """
-    auth = [Depends(bearer_auth(settings.auth_token))]
-    batch_request: Any = BatchRequest[request_model]  # type: ignore[valid-type]
-    batch_response: Any = BatchResponse[response_model]  # type: ignore[valid-type]
-
-    async def single(req: request_model) -> response_model:  # type: ignore[valid-type]
-        resp = await call(req)
-        metrics.add_usage(resp.usage)  # type: ignore[attr-defined]
-        return resp
-
-    async def batch(req: batch_request) -> batch_response:
-        if len(req.items) > settings.max_batch:
-            raise ApiError(
-                413, f"batch of {len(req.items)} items exceeds the limit of {settings.max_batch}", "too_large"
-            )
-        outcomes = await asyncio.gather(*(call(item) for item in req.items), return_exceptions=True)
-        results = []
-        usage = Usage()
-        for outcome in outcomes:
-            if isinstance(outcome, BaseException):
-                if not isinstance(outcome, Exception):  # cancellation and the like are not item errors
-                    raise outcome
-                if isinstance(outcome, RoleError):
-                    usage = usage + outcome.usage
-                results.append(BatchItemResult[response_model](ok=False, error=item_error(outcome, metrics)))
-            else:
-                metrics.add_usage(outcome.usage)  # type: ignore[attr-defined]
-                usage = usage + outcome.usage  # type: ignore[attr-defined]
-                results.append(BatchItemResult[response_model](ok=True, result=outcome))
-        return batch_response(results=results, usage=usage)
-
-    app.add_api_route(
-        f"/v1/{verb}",
-        single,
-        methods=["POST"],
-        dependencies=auth,
-        summary=summary,
-        response_model=response_model,
-        responses=ERROR_RESPONSES,
-        tags=[verb],
-    )
-    app.add_api_route(
-        f"/v1/{verb}/batch",
-        batch,
-        methods=["POST"],
-        dependencies=auth,
-        summary=f"{summary} (many at once)",
-        response_model=batch_response,
-        responses=ERROR_RESPONSES,
-        tags=[verb],
-    )

@@ -1,43 +1,42 @@
-"""The search's model interfaces over the model services (HTTP clients) or in-process role objects.
+"""The search's model interfaces over the model services' verbs, answered over HTTP
+(``ServiceClient``) or by in-process role objects (``InProcessClient``): the same adapters either way.
 
-Both kinds send one request per role per expansion: the policy once for the node, the world model
-and the reward model once each for all children (a batch over HTTP, concurrent calls in process).
+One request per role per expansion: the policy once for the node, the world model and the reward
+model once each for all children (a batch over HTTP, concurrent calls in process).
 Every call, good or bad, is written to a ``CallLog``; the runner stores the log's records in
 ``model_calls`` with the iteration that made them, which is the job's cost and failure report.
 """
 
 from __future__ import annotations
 
-import asyncio
 import time
-from collections.abc import Awaitable, Callable, Sequence
-from typing import Any, TypeVar
+from collections.abc import Sequence
+from typing import Any, Protocol
 
-from pydantic import ValidationError
+from pydantic import BaseModel, ValidationError
 
 from common.db import CallOutcome
 from common.schemas import (
     PolicyRequest,
-    PolicyResponse,
     ReflectionRequest,
     ReflectionResponse,
     RewardRequest,
-    RewardResponse,
     Usage,
     WorldModelRequest,
-    WorldModelResponse,
 )
-from services._client import BatchItemError, ModelOutputError, ServiceUnavailableError, UnauthorizedError
+from services.client import BatchItemError, ModelOutputError, ServiceUnavailableError, UnauthorizedError
 from services.roles import RoleError, RoleInputError
 from services.search.mcts import Models, NodeState, Prediction, Proposal, Score, ScoreInput
 from services.search.store import CallRecord
 from services.seeds import child_seed
+from services.verbs import PREDICT, PROPOSE, REFLECT, SCORE, Verb
 
-Req = TypeVar("Req")
-Resp = TypeVar("Resp")
-Batch = Callable[[list[Req]], Awaitable[list[Resp | Exception]]]
+POLICY, REFLECTION = "policy", "reflection"  # call-log roles (a reflection is the reward service's)
 
-POLICY, WORLD_MODEL, REWARD, REFLECTION = "policy", "world_model", "reward", "reflection"
+
+class Client(Protocol):
+    async def call(self, verb: Verb, payload: BaseModel) -> Any: ...
+    async def call_batch(self, verb: Verb, payloads: Sequence[BaseModel]) -> list[Any]: ...
 
 
 def outcome_of(exc: BaseException) -> CallOutcome:
@@ -83,22 +82,12 @@ class CallLog:
         return records
 
 
-async def gather_batch(
-    call: Callable[[Req], Awaitable[Resp]], requests: Sequence[Req]
-) -> list[Resp | Exception]:
-    """An in-process "batch": the calls run concurrently and each failure stays in its own slot."""
-    results = await asyncio.gather(*(call(r) for r in requests), return_exceptions=True)
-    for r in results:
-        if isinstance(r, BaseException) and not isinstance(r, Exception):
-            raise r
-    return list(results)  # type: ignore[arg-type]
-
-
-async def _batch(log: CallLog, role: str, batch: Batch[Any, Any], requests: list[Any]) -> list[Any]:
+async def _batch(log: CallLog, client: Client, verb: Verb, requests: list[Any]) -> list[Any]:
     """Run one batch and log one call per item; a whole-batch failure fails every item."""
+    role = verb.role
     started = time.perf_counter()
     try:
-        results = list(await batch(requests))
+        results = list(await client.call_batch(verb, requests))
         if len(results) != len(requests):
             raise ValueError(f"{role}: {len(results)} results for {len(requests)} requests")
     except Exception as exc:  # the whole request failed: every item failed with it
@@ -114,12 +103,10 @@ async def _batch(log: CallLog, role: str, batch: Batch[Any, Any], requests: list
 
 
 class ServiceProposer:
-    """``Proposer`` over ``propose(PolicyRequest)``: a ``PolicyClient`` method or ``Policy.propose``."""
+    """``Proposer`` over the policy's ``propose``, asking for the job's ``k`` candidates."""
 
-    def __init__(
-        self, propose: Callable[[PolicyRequest], Awaitable[PolicyResponse]], log: CallLog, k: int
-    ) -> None:
-        self._propose = propose
+    def __init__(self, client: Client, log: CallLog, k: int) -> None:
+        self._client = client
         self._log = log
         self._k = k
 
@@ -134,7 +121,7 @@ class ServiceProposer:
         )
         started = time.perf_counter()
         try:
-            response = await self._propose(request)
+            response = await self._client.call(PROPOSE, request)
         except Exception as exc:
             elapsed = time.perf_counter() - started
             self._log.wait_s += elapsed
@@ -148,10 +135,10 @@ class ServiceProposer:
 
 
 class ServicePredictor:
-    """``Predictor`` over a batch of ``WorldModelRequest``s."""
+    """``Predictor`` over a batch of the world model's ``predict``."""
 
-    def __init__(self, predict_batch: Batch[WorldModelRequest, WorldModelResponse], log: CallLog) -> None:
-        self._batch = predict_batch
+    def __init__(self, client: Client, log: CallLog) -> None:
+        self._client = client
         self._log = log
 
     async def predict(self, state: NodeState, actions: list[str]) -> list[Prediction | Exception]:
@@ -166,7 +153,7 @@ class ServicePredictor:
             )
             for j, action in enumerate(actions)
         ]
-        results = await _batch(self._log, WORLD_MODEL, self._batch, requests)
+        results = await _batch(self._log, self._client, PREDICT, requests)
         return [
             r if isinstance(r, Exception) else Prediction(observation=r.observation, url=r.url, usage=r.usage)
             for r in results
@@ -174,10 +161,10 @@ class ServicePredictor:
 
 
 class ServiceScorer:
-    """``Scorer`` over a batch of ``RewardRequest``s."""
+    """``Scorer`` over a batch of the reward model's ``score``."""
 
-    def __init__(self, score_batch: Batch[RewardRequest, RewardResponse], log: CallLog) -> None:
-        self._batch = score_batch
+    def __init__(self, client: Client, log: CallLog) -> None:
+        self._client = client
         self._log = log
 
     async def score(self, objective: str, items: list[ScoreInput]) -> list[Score | Exception]:
@@ -191,25 +178,23 @@ class ServiceScorer:
             )
             for item in items
         ]
-        results = await _batch(self._log, REWARD, self._batch, requests)
+        results = await _batch(self._log, self._client, SCORE, requests)
         return [
             r if isinstance(r, Exception) else Score(r.score, r.reason, r.value, r.usage) for r in results
         ]
 
 
 class ServiceReflector:
-    """The trajectory extractor's ``Reflector`` over ``reflect(ReflectionRequest)`` (the reward judge)."""
+    """The trajectory extractor's ``Reflector`` over the reward judge's ``reflect``."""
 
-    def __init__(
-        self, reflect: Callable[[ReflectionRequest], Awaitable[ReflectionResponse]], log: CallLog
-    ) -> None:
-        self._reflect = reflect
+    def __init__(self, client: Client, log: CallLog) -> None:
+        self._client = client
         self._log = log
 
     async def reflect(self, req: ReflectionRequest) -> ReflectionResponse:
         started = time.perf_counter()
         try:
-            response = await self._reflect(req)
+            response = await self._client.call(REFLECT, req)
         except Exception as exc:
             self._log.failed(REFLECTION, exc, time.perf_counter() - started)
             raise
@@ -218,19 +203,10 @@ class ServiceReflector:
         return response
 
 
-def http_models(policy: Any, world_model: Any, reward: Any, log: CallLog, k: int) -> Models:
-    """Models over the three HTTP clients (``PolicyClient``, ``WorldModelClient``, ``RewardClient``)."""
+def service_models(clients: dict[str, Client], log: CallLog, k: int) -> Models:
+    """The search's models over the three roles' clients (``ServiceClient`` or ``InProcessClient``)."""
     return Models(
-        proposer=ServiceProposer(policy.propose, log, k),
-        predictor=ServicePredictor(world_model.predict_batch, log),
-        scorer=ServiceScorer(reward.score_batch, log),
-    )
-
-
-def role_models(policy: Any, world_model: Any, reward: Any, log: CallLog, k: int) -> Models:
-    """Models over in-process role objects (``Policy``, ``WorldModel``, ``Reward``): no HTTP at all."""
-    return Models(
-        proposer=ServiceProposer(policy.propose, log, k),
-        predictor=ServicePredictor(lambda reqs: gather_batch(world_model.predict, reqs), log),
-        scorer=ServiceScorer(lambda reqs: gather_batch(reward.score, reqs), log),
+        proposer=ServiceProposer(clients["policy"], log, k),
+        predictor=ServicePredictor(clients["world_model"], log),
+        scorer=ServiceScorer(clients["reward"], log),
     )

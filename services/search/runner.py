@@ -29,10 +29,8 @@ from common.cache import MemoryPageCache, RedisPageCache
 from common.db import JobStatus, make_engine, session_factory
 from common.job_spec import InvalidSpec
 from common.settings import Settings
-from services._client import ServiceError
-from services.policy.client import PolicyClient
-from services.reward.client import RewardClient
-from services.search.adapters import CallLog, ServiceReflector, http_models, role_models
+from services.client import InProcessClient, ServiceClient, ServiceError
+from services.search.adapters import CallLog, ServiceReflector, service_models
 from services.search.mcts import (
     MCTSConfig,
     Models,
@@ -47,7 +45,7 @@ from services.search.mcts import (
 )
 from services.search.store import ClaimedJob, ClaimRefused, IterationWrite, JobStore, LeaseLost
 from services.search.trajectories import ExtractionConfig, Reflector, extract, step_messages
-from services.world_model.client import WorldModelClient
+from services.verbs import ROLES
 
 log = logging.getLogger(__name__)
 
@@ -248,7 +246,9 @@ def process_sessions(url: str) -> sessionmaker[Session]:
     return session_factory(_engines[url])
 
 
-SERVE_COMMANDS = {"policy": "policy", "world_model": "world-model", "reward": "reward"}
+def service_client(section: Any) -> ServiceClient:
+    """The client of one model service, as its settings section (``settings.policy``, ...) says."""
+    return ServiceClient(section.client_url(), section.auth_token, timeout=section.llm.timeout_s)
 
 
 class ModelServiceDown(RuntimeError):
@@ -281,7 +281,7 @@ async def _service_problems(clients: dict[str, Any], settings: Settings) -> list
             name = role.replace("_", " ")
             problems.append(
                 f"the {name} service at {url} does not answer ({outcome}): start it with "
-                f"`websynth serve {SERVE_COMMANDS[role]}`, "
+                f"`websynth serve {ROLES[role].command}`, "
                 f"or set WEBSYNTH_{role.upper()}__URL to where it runs"
             )
         elif isinstance(outcome, BaseException):
@@ -365,23 +365,18 @@ def http_environment(
     @asynccontextmanager
     async def open_kit(claim: ClaimedJob, calls: CallLog) -> AsyncIterator[JobKit]:
         s = settings
-        policy = PolicyClient(s.policy.client_url(), s.policy.auth_token, timeout=s.policy.llm.timeout_s)
-        world = WorldModelClient(
-            s.world_model.client_url(), s.world_model.auth_token, timeout=s.world_model.llm.timeout_s
-        )
-        reward = RewardClient(s.reward.client_url(), s.reward.auth_token, timeout=s.reward.llm.timeout_s)
+        clients = {role: service_client(getattr(s, role)) for role in ROLES}
         try:
-            clients = {"policy": policy, "world_model": world, "reward": reward}
             await require_services(clients, s)
-            async with open_cache(s, claim, await world_model_identity(world, s)) as cache:
+            async with open_cache(s, claim, await world_model_identity(clients["world_model"], s)) as cache:
                 yield JobKit(
-                    models=http_models(policy, world, reward, calls, claim.spec.k),
+                    models=service_models(clients, calls, claim.spec.k),
                     cache=cache,
-                    reflector=ServiceReflector(reward.reflect, calls),
+                    reflector=ServiceReflector(clients["reward"], calls),
                     ready=lambda: require_services(clients, s),
                 )
         finally:
-            for client in (policy, world, reward):
+            for client in clients.values():
                 await client.aclose()
 
     return RunnerEnvironment(
@@ -409,10 +404,15 @@ def local_environment(
 
     @asynccontextmanager
     async def open_kit(claim: ClaimedJob, calls: CallLog) -> AsyncIterator[JobKit]:
+        clients = {
+            "policy": InProcessClient(policy),
+            "world_model": InProcessClient(world_model),
+            "reward": InProcessClient(reward),
+        }
         yield JobKit(
-            models=role_models(policy, world_model, reward, calls, claim.spec.k),
+            models=service_models(clients, calls, claim.spec.k),
             cache=cache_factory(claim) if cache_factory else None,
-            reflector=ServiceReflector(reward.reflect, calls),
+            reflector=ServiceReflector(clients["reward"], calls),
         )
 
     return RunnerEnvironment(

@@ -12,12 +12,10 @@ from fastapi import FastAPI
 from common.llm.base import Message
 from common.llm.scripted import ScriptedBackend
 from common.settings import PolicySettings, RewardSettings, WorldModelSettings
+from services.app import create_app
 from services.openai_compat.app import create_app as openai_app
-from services.policy.app import create_app as policy_app
 from services.policy.role import Policy
-from services.reward.app import create_app as reward_app
 from services.reward.role import Reward
-from services.world_model.app import create_app as world_model_app
 from services.world_model.role import WorldModel
 
 TOKEN = "fuzz-token"
@@ -64,15 +62,15 @@ def model_service(role: str) -> tuple[FastAPI, ScriptedBackend]:
     if role == "policy":
         settings = PolicySettings(**limits, max_rounds=1)
         backend = ScriptedBackend(policy_reply)
-        return policy_app(Policy(backend, settings), settings), backend
+        return create_app("policy", Policy(backend, settings), settings), backend
     if role == "world_model":
         wm_settings = WorldModelSettings(**limits)
         backend = ScriptedBackend(world_model_reply)
-        return world_model_app(WorldModel(backend, wm_settings), wm_settings), backend
+        return create_app("world_model", WorldModel(backend, wm_settings), wm_settings), backend
     if role == "reward":
         reward_settings = RewardSettings(**limits)
         backend = ScriptedBackend(reward_reply)
-        return reward_app(Reward(backend, reward_settings), reward_settings), backend
+        return create_app("reward", Reward(backend, reward_settings), reward_settings), backend
     raise ValueError(f"no model service {role!r}")
 
 

@@ -9,9 +9,10 @@ from common.llm.scripted import ScriptedBackend
 from common.settings import PolicySettings, RewardSettings, WorldModelSettings
 from example_site import load_site
 from example_site import scripted as replies
+from services.client import InProcessClient
 from services.policy.role import Policy
 from services.reward.role import Reward
-from services.search.adapters import CallLog, role_models
+from services.search.adapters import CallLog, service_models
 from services.search.mcts import search
 from services.world_model.role import WorldModel
 
@@ -22,13 +23,13 @@ from .site import mcts_config
 def example_search(**knobs):
     site = load_site()
     page = site.page(site.task.start_url)
-    models = role_models(
-        Policy(ScriptedBackend(replies.policy), PolicySettings()),
-        WorldModel(ScriptedBackend(replies.world_model), WorldModelSettings()),
-        Reward(ScriptedBackend(replies.reward), RewardSettings()),
-        CallLog(),
-        knobs.pop("k", 3),
-    )
+    roles = {
+        "policy": Policy(ScriptedBackend(replies.policy), PolicySettings()),
+        "world_model": WorldModel(ScriptedBackend(replies.world_model), WorldModelSettings()),
+        "reward": Reward(ScriptedBackend(replies.reward), RewardSettings()),
+    }
+    clients = {role: InProcessClient(obj) for role, obj in roles.items()}
+    models = service_models(clients, CallLog(), knobs.pop("k", 3))
     cache = MemoryPageCache(world_model_id="scripted/example-site-world_model", job_id="golden")
     config = mcts_config(**knobs)
     return asyncio.run(search(site.task.intent, page.text, site.task.start_url, models, config, cache))

@@ -32,12 +32,10 @@ from kombu import Connection
 from common.db import make_engine, session_factory
 from common.llm.scripted import ScriptedBackend
 from common.settings import Settings
-from services.policy.app import create_app as policy_app
+from services.app import create_app
 from services.policy.role import Policy
-from services.reward.app import create_app as reward_app
 from services.reward.role import Reward
 from services.search.api import create_app as search_app
-from services.world_model.app import create_app as world_model_app
 from services.world_model.role import WorldModel
 from tests.search_service.databases import create_database, drop_database
 from tests.search_service.scripted_site import Script
@@ -189,11 +187,15 @@ def model_services(script: Script, stack: ExitStack) -> dict[str, str]:
     world_settings.llm.max_tokens = 100_000  # whole admin pages, several thousand words
     reward_settings = base.reward.model_copy(update={"auth_token": MODEL_TOKEN})
     apps = {
-        "policy": policy_app(Policy(ScriptedBackend(script.policy), policy_settings), policy_settings),
-        "world_model": world_model_app(
-            WorldModel(ScriptedBackend(script.world_model), world_settings), world_settings
+        "policy": create_app(
+            "policy", Policy(ScriptedBackend(script.policy), policy_settings), policy_settings
         ),
-        "reward": reward_app(Reward(ScriptedBackend(script.reward), reward_settings), reward_settings),
+        "world_model": create_app(
+            "world_model", WorldModel(ScriptedBackend(script.world_model), world_settings), world_settings
+        ),
+        "reward": create_app(
+            "reward", Reward(ScriptedBackend(script.reward), reward_settings), reward_settings
+        ),
     }
     urls = {}
     for role, app in apps.items():

@@ -13,7 +13,7 @@ from common.db import make_engine, session_factory
 from common.db.migrate import upgrade
 from common.llm.scripted import ScriptedBackend
 from common.settings import Settings
-from services.policy.app import create_app as policy_app
+from services.app import create_app
 from services.policy.role import Policy
 from services.search.jobs import JobService
 from services.search.runner import http_environment, memory_page_cache, run_job
@@ -51,7 +51,7 @@ def _run(tmp: Path, site: Site, down: range) -> tuple[dict, list[tuple], int]:
         urls = model_services(Script(site), stack)
         policy_settings = Settings(_env_file=None).policy.model_copy(update={"auth_token": MODEL_TOKEN})
         policy = Policy(ScriptedBackend(Script(site).policy), policy_settings)
-        flaky = FakeRestartingService(policy_app(policy, policy_settings), down)
+        flaky = FakeRestartingService(create_app("policy", policy, policy_settings), down)
         server = ServerThread(flaky).start()
         stack.callback(server.stop)
         settings = Settings(

@@ -17,10 +17,10 @@ from common.db import make_engine, session_factory
 from common.db.migrate import upgrade
 from common.llm.scripted import ScriptedBackend
 from common.settings import Settings
+from services.app import create_app
 from services.search.jobs import JobService
 from services.search.runner import http_environment, memory_page_cache, run_job
 from services.search.schemas import JobCreate
-from services.world_model.app import create_app as world_model_app
 from services.world_model.role import WorldModel
 from tests.search_service.harness import MODEL_TOKEN, ServerThread, model_services
 from tests.search_service.scripted_site import OBJECTIVE, Script, Site
@@ -75,7 +75,7 @@ def test_a_world_model_that_comes_back_during_the_wait_is_waited_for(tmp_path: P
         world_settings.llm.max_tokens = 100_000
         role = WorldModel(ScriptedBackend(Script(site).world_model), world_settings)
         # bound but not listening: connections are refused until the "restart" finishes
-        late = ServerThread(world_model_app(role, world_settings))
+        late = ServerThread(create_app("world_model", role, world_settings))
         stack.callback(late.stop)
         timer = threading.Timer(4.0, late.start)  # past the client's own retries (~1.5 s)
         timer.start()

@@ -261,7 +261,7 @@ def policy_service(service_dir: Path, admin_page: FixturePage, forum_page: Fixtu
         "WEBSYNTH_POLICY__SAMPLES_PER_ROUND": "4",
         "WEBSYNTH_POLICY__MAX_ROUNDS": "2",
     }
-    with run_uvicorn("services.policy.app:app_from_env", env, service_dir) as url:
+    with run_uvicorn("services.app:policy_from_env", env, service_dir) as url:
         yield Service(url, POLICY_TOKEN)
 
 
@@ -284,7 +284,7 @@ def world_model_service(service_dir: Path, forum_page: FixturePage) -> Iterator[
         "WEBSYNTH_WORLD_MODEL__AUTH_TOKEN": WORLD_MODEL_TOKEN,
         "WEBSYNTH_WORLD_MODEL__RETRIES": "1",
     }
-    with run_uvicorn("services.world_model.app:app_from_env", env, service_dir) as url:
+    with run_uvicorn("services.app:world_model_from_env", env, service_dir) as url:
         yield Service(url, WORLD_MODEL_TOKEN)
 
 
@@ -304,7 +304,7 @@ def reward_service(service_dir: Path) -> Iterator[Service]:
         "WEBSYNTH_REWARD__LLM__SCRIPT": script,
         "WEBSYNTH_REWARD__LLM__MODEL": "scripted-reward",
     }
-    with run_uvicorn("services.reward.app:app_from_env", env, service_dir) as url:
+    with run_uvicorn("services.app:reward_from_env", env, service_dir) as url:
         yield Service(url, None)
 
 

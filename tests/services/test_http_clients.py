@@ -21,16 +21,15 @@ from common.schemas import (
     WorldModelRequest,
     WorldModelResponse,
 )
-from services._client import (
+from services.client import (
     BadRequestError,
     BatchItemError,
     ModelOutputError,
+    ServiceClient,
     ServiceUnavailableError,
     UnauthorizedError,
 )
-from services.policy.client import PolicyClient
-from services.reward.client import RewardClient
-from services.world_model.client import WorldModelClient
+from services.verbs import PREDICT, PROPOSE, REFLECT, SCORE
 from tests.helpers.servers import running_server
 
 
@@ -45,10 +44,11 @@ def policy_request(page, **extra: object) -> PolicyRequest:
 
 def test_policy_client_single_and_batch(policy_service, admin_page, forum_page):
     async def go():
-        async with PolicyClient(policy_service.base_url, token=policy_service.token) as client:
-            single = await client.propose(policy_request(admin_page))
-            batch = await client.propose_batch(
-                [policy_request(forum_page), policy_request(admin_page, objective="an unscripted objective")]
+        async with ServiceClient(policy_service.base_url, token=policy_service.token) as client:
+            single = await client.call(PROPOSE, policy_request(admin_page))
+            batch = await client.call_batch(
+                PROPOSE,
+                [policy_request(forum_page), policy_request(admin_page, objective="an unscripted objective")],
             )
             health = await client.health()
             return single, batch, health
@@ -69,17 +69,17 @@ def test_world_model_client_errors_carry_the_servers_reason(world_model_service,
         )
 
     async def go():
-        async with WorldModelClient(world_model_service.base_url, token=world_model_service.token) as client:
+        async with ServiceClient(world_model_service.base_url, token=world_model_service.token) as client:
             with pytest.raises(BadRequestError) as bad:
-                await client.predict(request("clik [3]"))
+                await client.call(PREDICT, request("clik [3]"))
             with pytest.raises(ModelOutputError) as garbage:
-                await client.predict(request("go_back", objective="GARBAGE"))
-            batch = await client.predict_batch(
-                [request("go_back", objective="GARBAGE"), request("scroll [down]")]
+                await client.call(PREDICT, request("go_back", objective="GARBAGE"))
+            batch = await client.call_batch(
+                PREDICT, [request("go_back", objective="GARBAGE"), request("scroll [down]")]
             )
-        async with WorldModelClient(world_model_service.base_url, token="wrong") as intruder:
+        async with ServiceClient(world_model_service.base_url, token="wrong") as intruder:
             with pytest.raises(UnauthorizedError) as refused:
-                await intruder.predict(request("go_back"))
+                await intruder.call(PREDICT, request("go_back"))
         return bad.value, garbage.value, batch, refused.value
 
     bad, garbage, batch, refused = run(go())
@@ -100,12 +100,14 @@ def test_reward_client_scores_reflects_and_batches(reward_service, admin_page, f
     )
 
     async def go():
-        async with RewardClient(reward_service.base_url) as client:
+        async with ServiceClient(reward_service.base_url) as client:
             return (
-                await client.score(score_req),
-                await client.score_batch([score_req, score_req.model_copy(update={"objective": "NO-SCORE"})]),
-                await client.reflect(reflect_req),
-                await client.reflect_batch([reflect_req]),
+                await client.call(SCORE, score_req),
+                await client.call_batch(
+                    SCORE, [score_req, score_req.model_copy(update={"objective": "NO-SCORE"})]
+                ),
+                await client.call(REFLECT, reflect_req),
+                await client.call_batch(REFLECT, [reflect_req]),
             )
 
     score, batch, reflection, reflections = run(go())
@@ -118,8 +120,8 @@ def test_reward_client_scores_reflects_and_batches(reward_service, admin_page, f
 
 def test_a_batch_too_large_for_the_service_raises_as_a_whole(policy_service, admin_page):
     async def go():
-        async with PolicyClient(policy_service.base_url, token=policy_service.token) as client:
-            await client.propose_batch([policy_request(admin_page)] * 5)
+        async with ServiceClient(policy_service.base_url, token=policy_service.token) as client:
+            await client.call_batch(PROPOSE, [policy_request(admin_page)] * 5)
 
     with pytest.raises(BadRequestError) as caught:
         run(go())
@@ -130,10 +132,10 @@ def test_503_is_retried_then_raised(metric, policy_service, admin_page):
     before = metric(policy_service, "websynth_requests_total", endpoint="/v1/propose", status="503")
 
     async def go():
-        async with PolicyClient(
+        async with ServiceClient(
             policy_service.base_url, token=policy_service.token, retries=2, backoff_s=0.01
         ) as c:
-            await c.propose(policy_request(admin_page, objective="another unscripted objective"))
+            await c.call(PROPOSE, policy_request(admin_page, objective="another unscripted objective"))
 
     with pytest.raises(ServiceUnavailableError) as caught:
         run(go())
@@ -149,8 +151,8 @@ def test_an_unreachable_service_is_reported_as_unavailable(admin_page):
         port = probe.getsockname()[1]
 
     async def go():
-        async with PolicyClient(f"http://127.0.0.1:{port}", retries=1, backoff_s=0.01) as client:
-            await client.propose(policy_request(admin_page))
+        async with ServiceClient(f"http://127.0.0.1:{port}", retries=1, backoff_s=0.01) as client:
+            await client.call(PROPOSE, policy_request(admin_page))
 
     with pytest.raises(ServiceUnavailableError) as caught:
         run(go())
@@ -164,8 +166,8 @@ def test_a_service_that_never_answers_times_out(admin_page):
         port = silent.getsockname()[1]
 
         async def go():
-            async with PolicyClient(f"http://127.0.0.1:{port}", timeout=0.3) as client:
-                await client.propose(policy_request(admin_page))
+            async with ServiceClient(f"http://127.0.0.1:{port}", timeout=0.3) as client:
+                await client.call(PROPOSE, policy_request(admin_page))
 
         with pytest.raises(ServiceUnavailableError) as caught:
             run(go())
@@ -190,8 +192,8 @@ def test_a_proxys_502_page_is_unavailability_retried_then_raised(admin_page):
     app, seen = flaky_gateway([(502, "text/html", b"<html><h1>502 Bad Gateway</h1></html>")])
 
     async def go(url: str):
-        async with PolicyClient(url, retries=2, backoff_s=0.01) as client:
-            await client.propose(policy_request(admin_page))
+        async with ServiceClient(url, retries=2, backoff_s=0.01) as client:
+            await client.call(PROPOSE, policy_request(admin_page))
 
     with running_server(app) as url, pytest.raises(ServiceUnavailableError) as caught:
         run(go(url))
@@ -206,8 +208,8 @@ def test_unavailability_followed_by_an_answer_succeeds(admin_page):
     app, seen = flaky_gateway([(503, "application/json", unavailable), (200, "application/json", ok)])
 
     async def go(url: str):
-        async with PolicyClient(url, retries=2, backoff_s=0.01) as client:
-            return await client.propose(policy_request(admin_page))
+        async with ServiceClient(url, retries=2, backoff_s=0.01) as client:
+            return await client.call(PROPOSE, policy_request(admin_page))
 
     with running_server(app) as url:
         resp = run(go(url))

@@ -305,7 +305,7 @@ def test_a_prompt_beyond_the_models_context_is_a_422_with_the_reason(app_server,
         "WEBSYNTH_POLICY__LLM__MODEL_PATH": str(tiny_qwen2_checkpoint()),
         "WEBSYNTH_POLICY__LLM__MAX_MODEL_LEN": "512",
     }
-    with app_server("services.policy.app:app_from_env", env, tmp_path) as url:
+    with app_server("services.app:policy_from_env", env, tmp_path) as url:
         health = httpx.get(f"{url}/healthz", timeout=10).json()
         response = httpx.post(f"{url}/v1/propose", json=policy_body(forum_page), timeout=60)
     assert health["backend"] == "transformers"

@@ -58,7 +58,7 @@ _NOT_NAVIGATIONS = frozenset(
 
 @runtime_checkable
 class Reflector(Protocol):
-    """Writes the rollback reflection; the runner passes ``RewardClient.reflect``'s owner."""
+    """Writes the rollback reflection (the reward judge's ``reflect`` verb)."""
 
     async def reflect(self, req: ReflectionRequest) -> ReflectionResponse: ...
 

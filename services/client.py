@@ -1,4 +1,5 @@
-"""The async HTTP client the three service clients share.
+"""The one async HTTP client of the three model services: ``call(verb, request)`` and
+``call_batch(verb, requests)`` for any verb of ``services.verbs``, plus ``health()``.
 
 A caller (the search worker) needs to tell apart "my request was wrong" (fix the caller), "the
 model misbehaved" (mark the node unexpandable, go on) and "the service is down" (retry the job
@@ -9,14 +10,14 @@ from __future__ import annotations
 
 import asyncio
 import json
-from typing import Any, Self, TypeVar
+from collections.abc import Sequence
+from typing import Any, Self
 
 import httpx
 from pydantic import BaseModel, ValidationError
 
 from common.schemas import BatchResponse, ErrorBody
-
-M = TypeVar("M", bound=BaseModel)
+from services.verbs import Verb
 
 
 class ServiceError(RuntimeError):
@@ -140,13 +141,12 @@ class ServiceClient:
             await asyncio.sleep(self._backoff_s * 2**attempt)
         raise AssertionError("unreachable")  # the loop always returns or raises on its last attempt
 
-    async def _call(self, path: str, payload: BaseModel, response_type: type[M]) -> M:
-        response = await self._send("POST", path, payload.model_dump_json().encode())
-        return response_type.model_validate_json(response.content)
+    async def call(self, verb: Verb, payload: BaseModel) -> Any:
+        """The verb's response for one request; a failure raises its ``ServiceError``."""
+        response = await self._send("POST", verb.path, payload.model_dump_json().encode())
+        return verb.response.model_validate_json(response.content)
 
-    async def _call_batch(
-        self, path: str, payloads: list[BaseModel], response_type: type[M]
-    ) -> list[M | Exception]:
+    async def call_batch(self, verb: Verb, payloads: Sequence[BaseModel]) -> list[Any]:
         """Results in request order; a failed item is a ``BatchItemError`` in its place.
 
         A failure of the whole request (bad token, batch too large, service down) raises instead,
@@ -155,16 +155,43 @@ class ServiceClient:
         if not payloads:
             return []
         body = json.dumps({"items": [p.model_dump(mode="json") for p in payloads]}).encode()
-        response = await self._send("POST", path, body)
-        parsed = BatchResponse[response_type].model_validate_json(response.content)  # type: ignore[valid-type]
+        response = await self._send("POST", verb.batch_path, body)
+        parsed = BatchResponse[verb.response].model_validate_json(response.content)  # type: ignore[name-defined]
         if len(parsed.results) != len(payloads):
             raise ServiceError(
                 f"batch of {len(payloads)} answered with {len(parsed.results)} results", kind="protocol"
             )
-        out: list[M | Exception] = []
+        out: list[Any] = []
         for item in parsed.results:
             if item.ok and item.result is not None:
                 out.append(item.result)
             else:
                 out.append(_item_error(item.error or "the service gave no reason"))
         return out
+
+
+class InProcessClient:
+    """A role object answering verbs as ``ServiceClient`` does, without HTTP (the embedded path).
+
+    A batch runs its items concurrently and each failure stays in its own slot, as on the server.
+    """
+
+    def __init__(self, role: Any) -> None:
+        self.role = role
+
+    async def call(self, verb: Verb, payload: BaseModel) -> Any:
+        return await getattr(self.role, verb.name)(payload)
+
+    async def call_batch(self, verb: Verb, payloads: Sequence[BaseModel]) -> list[Any]:
+        results = await asyncio.gather(*(self.call(verb, p) for p in payloads), return_exceptions=True)
+        for r in results:
+            if isinstance(r, BaseException) and not isinstance(r, Exception):
+                raise r
+        return list(results)
+
+    async def health(self) -> dict[str, Any]:
+        backend = self.role.backend
+        return {"status": "ok", "backend": backend.name, "model": backend.model}
+
+    async def aclose(self) -> None:
+        return None

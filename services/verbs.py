@@ -1,0 +1,82 @@
+"""The model services' verbs, in one table that the app factory and the client both read.
+
+The three services are one shape over three roles (vLLM's entrypoints are likewise one router and
+protocol over different serving classes): a verb is ``POST /v1/<name>`` and ``/v1/<name>/batch``
+answered by the role object's method of the same name. Adding a verb is one row here and one
+method on its role.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from pydantic import BaseModel
+
+from common.schemas import (
+    PolicyRequest,
+    PolicyResponse,
+    ReflectionRequest,
+    ReflectionResponse,
+    RewardRequest,
+    RewardResponse,
+    WorldModelRequest,
+    WorldModelResponse,
+)
+
+
+@dataclass(frozen=True)
+class Verb:
+    role: str  # the service: policy | world_model | reward (its settings section)
+    name: str  # the route and the role object's method
+    request: type[BaseModel]
+    response: type[BaseModel]
+    summary: str
+
+    @property
+    def path(self) -> str:
+        return f"/v1/{self.name}"
+
+    @property
+    def batch_path(self) -> str:
+        return f"/v1/{self.name}/batch"
+
+
+PROPOSE = Verb("policy", "propose", PolicyRequest, PolicyResponse, "Propose distinct valid candidate actions")
+PREDICT = Verb(
+    "world_model", "predict", WorldModelRequest, WorldModelResponse, "Predict the next page and its URL"
+)
+SCORE = Verb("reward", "score", RewardRequest, RewardResponse, "Score a step 1-5 with the paper's rubric")
+REFLECT = Verb(
+    "reward",
+    "reflect",
+    ReflectionRequest,
+    ReflectionResponse,
+    "Write the rollback reflection for a failed sibling",
+)
+VERBS = (PROPOSE, PREDICT, SCORE, REFLECT)
+
+
+@dataclass(frozen=True)
+class Role:
+    name: str  # settings section, /healthz role, metrics label
+    title: str
+    command: str  # websynth serve <command>
+
+    @property
+    def verbs(self) -> tuple[Verb, ...]:
+        return tuple(v for v in VERBS if v.role == self.name)
+
+    @property
+    def label(self) -> str:
+        return self.name.replace("_", " ")
+
+
+ROLES = {
+    role.name: role
+    for role in (
+        Role("policy", "WebSynthesis policy", "policy"),
+        Role("world_model", "WebSynthesis world model", "world-model"),
+        # the reward judge also writes the rollback reflections: the paper has one judge (GPT-4)
+        Role("reward", "WebSynthesis reward", "reward"),
+    )
+}
