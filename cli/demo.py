@@ -30,6 +30,7 @@ from typing import Any
 import typer
 import uvicorn
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from sqlalchemy.orm import Session, sessionmaker
 
 from cli.client import EXIT_INPUT, CliError, choose_best, out, print_actions, user_errors
 from common.db import session_factory
@@ -48,7 +49,6 @@ from services.app import app_from_settings
 from services.search.jobs import JobService
 from services.search.runner import RunnerEnvironment, http_environment, memory_page_cache, run_job
 from services.search.schemas import JobCreate
-from services.search.store import JobStore
 
 SCRIPTS = "example_site.scripted"
 SMOLLM2 = "SmolLM2-135M-Instruct"
@@ -223,9 +223,9 @@ def start_services(stack: ExitStack, settings: Settings, ports: Ports) -> dict[s
     return urls
 
 
-def demo_environment(settings: Settings, store: JobStore) -> RunnerEnvironment:
-    """The worker's environment, with the page cache in memory and the demo's SQLite store."""
-    return http_environment(settings, open_cache=memory_page_cache, store=store)
+def demo_environment(settings: Settings, sessions: sessionmaker[Session]) -> RunnerEnvironment:
+    """The worker's environment, with the page cache in memory and the demo's SQLite database."""
+    return http_environment(settings, sessions, open_cache=memory_page_cache)
 
 
 # --- the run ---------------------------------------------------------------------------------------
@@ -406,7 +406,7 @@ def demo(
                     task_id=str(site.task.config["task_id"]),
                 )
             )
-            env = demo_environment(settings, JobStore(sessions))
+            env = demo_environment(settings, sessions)
             try:
                 asyncio.run(run_with_progress(service, env, job.id, iterations))
             except KeyboardInterrupt:

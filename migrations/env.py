@@ -10,6 +10,7 @@ from logging.config import fileConfig
 
 from alembic import context
 
+import services.search.jobs.tables  # noqa: F401  (puts the job tables on Base.metadata)
 from common.db import Base, make_engine
 from common.settings import Settings
 

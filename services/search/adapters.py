@@ -15,7 +15,6 @@ from typing import Any, Protocol
 
 from pydantic import BaseModel, ValidationError
 
-from common.db import CallOutcome
 from common.schemas import (
     PolicyRequest,
     ReflectionRequest,
@@ -26,8 +25,8 @@ from common.schemas import (
 )
 from services.client import BatchItemError, ModelOutputError, ServiceUnavailableError, UnauthorizedError
 from services.roles import RoleError, RoleInputError
+from services.search.jobs import CallOutcome, CallRecord
 from services.search.mcts import Models, NodeState, Prediction, Proposal, Score, ScoreInput
-from services.search.store import CallRecord
 from services.seeds import child_seed
 from services.verbs import PREDICT, PROPOSE, REFLECT, SCORE, Verb
 

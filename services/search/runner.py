@@ -26,11 +26,20 @@ from sqlalchemy import Engine
 from sqlalchemy.orm import Session, sessionmaker
 
 from common.cache import MemoryPageCache, RedisPageCache
-from common.db import JobStatus, make_engine, session_factory
+from common.db import make_engine, session_factory
 from common.job_spec import InvalidSpec
 from common.settings import Settings
 from services.client import InProcessClient, ServiceClient, ServiceError
 from services.search.adapters import CallLog, ServiceReflector, service_models
+from services.search.jobs import (
+    ClaimedJob,
+    ClaimRefused,
+    IterationWrite,
+    JobLifecycle,
+    JobQueries,
+    JobStatus,
+    LeaseLost,
+)
 from services.search.mcts import (
     MCTSConfig,
     Models,
@@ -43,8 +52,7 @@ from services.search.mcts import (
     record,
     run_iteration,
 )
-from services.search.store import ClaimedJob, ClaimRefused, IterationWrite, JobStore, LeaseLost
-from services.search.trajectories import ExtractionConfig, Reflector, extract, step_messages
+from services.search.trajectories import ExtractionConfig, Reflector, extract, trajectory_rows
 from services.verbs import ROLES
 
 log = logging.getLogger(__name__)
@@ -68,7 +76,8 @@ OpenKit = Callable[[ClaimedJob, CallLog], AbstractAsyncContextManager[JobKit]]
 class RunnerEnvironment:
     """The database, the model/cache factory and the trajectory extractor a runner uses."""
 
-    store: JobStore
+    lifecycle: JobLifecycle
+    queries: JobQueries
     settings: Settings
     open_kit: OpenKit
     extract: Extract | None = None  # None: no trajectories (the tree is still stored)
@@ -109,7 +118,7 @@ def _progress(claim: ClaimedJob, tree: Tree) -> SearchProgress:
 
 async def run_job(job_id: str, env: RunnerEnvironment, *, worker_id: str = "local") -> RunResult:
     """Run or resume ``job_id`` to its end. Never raises for a job's own problems: they are recorded."""
-    claim = env.store.claim(job_id, worker_id, env.settings.search.max_attempts)
+    claim = env.lifecycle.claim(job_id, worker_id, env.settings.search.max_attempts)
     if isinstance(claim, ClaimRefused):
         log.info("job %s not run: %s", job_id, claim.reason)
         return RunResult(status=claim.status or "missing", notes=[claim.reason])
@@ -118,17 +127,17 @@ async def run_job(job_id: str, env: RunnerEnvironment, *, worker_id: str = "loca
     result = RunResult(status=JobStatus.RUNNING.value)
     calls = CallLog()
     try:
-        tree = env.store.load_tree(job_id, claim.objective)
+        tree = env.queries.search_tree(job_id, claim.objective)
         config = MCTSConfig.of(claim.spec)
         async with env.open_kit(claim, calls) as kit:
-            stop = await _search(env.store, claim, tree, config, kit, calls, result, env.settings)
+            stop = await _search(env, claim, tree, config, kit, calls, result)
             trajectories = None
             if stop != StopReason.CANCELLED and env.extract is not None:
                 started = time.perf_counter()
                 trajectories = await env.extract(tree, claim, kit)
                 result.extraction_s = time.perf_counter() - started
         status = JobStatus.CANCELLED if stop == StopReason.CANCELLED else JobStatus.SUCCEEDED
-        env.store.finish(
+        env.lifecycle.finish(
             job_id, claim.lease, status, stop.value, trajectories=trajectories, calls=calls.drain()
         )
         result.status, result.stop_reason = status.value, stop.value
@@ -147,7 +156,7 @@ async def run_job(job_id: str, env: RunnerEnvironment, *, worker_id: str = "loca
 
 def _record_failure(env: RunnerEnvironment, job_id: str, lease: int, error: str, result: RunResult) -> None:
     try:
-        env.store.fail(job_id, lease, error)
+        env.lifecycle.fail(job_id, lease, error)
     except LeaseLost:
         result.status = "lease_lost"
     else:
@@ -156,20 +165,20 @@ def _record_failure(env: RunnerEnvironment, job_id: str, lease: int, error: str,
 
 
 async def _search(
-    store: JobStore,
+    env: RunnerEnvironment,
     claim: ClaimedJob,
     tree: Tree,
     config: MCTSConfig,
     kit: JobKit,
     calls: CallLog,
     result: RunResult,
-    settings: Settings,
 ) -> StopReason:
     """The loop: one committed iteration at a time until the first stop reason."""
     progress = _progress(claim, tree)
     started = time.perf_counter()
     wait_at_start = calls.wait_s
-    cancel_requested = store.cancel_requested(claim.id)
+    settings = env.settings
+    cancel_requested = env.queries.cancel_requested(claim.id)
     reruns = 0  # of the current iteration, after a model service was unavailable
     try:
         while True:
@@ -196,7 +205,7 @@ async def _search(
                     reruns,
                     settings.search.outage_retries,
                 )
-                tree.nodes = store.load_tree(claim.id, claim.objective).nodes
+                tree.nodes = env.queries.search_tree(claim.id, claim.objective).nodes
                 await asyncio.sleep(settings.search.outage_backoff_s * 2 ** (reruns - 1))
                 if kit.ready is not None:
                     await kit.ready()
@@ -206,7 +215,7 @@ async def _search(
                 return report.stop or StopReason.EXHAUSTED
             record(progress, report, tree)
             write_started = time.perf_counter()
-            cancel_requested = store.save_iteration(
+            cancel_requested = env.lifecycle.save_iteration(
                 claim.id,
                 claim.lease,
                 IterationWrite(
@@ -355,11 +364,10 @@ def http_environment(
     sessions: sessionmaker[Session] | None = None,
     *,
     open_cache: PageCacheOpener = redis_page_cache,
-    store: JobStore | None = None,
 ) -> RunnerEnvironment:
     """The model services over HTTP; the page cache in Redis unless ``open_cache`` says otherwise.
 
-    The embedded demo passes an opener of an in-memory cache and its SQLite store.
+    The embedded demo passes an opener of an in-memory cache and its SQLite sessions.
     """
 
     @asynccontextmanager
@@ -380,7 +388,7 @@ def http_environment(
                 await client.aclose()
 
     return RunnerEnvironment(
-        store=store or JobStore(sessions or process_sessions(settings.database_url)),
+        **_stores(sessions or process_sessions(settings.database_url)),
         settings=settings,
         open_kit=open_kit,
         extract=default_extractor(),
@@ -416,32 +424,20 @@ def local_environment(
         )
 
     return RunnerEnvironment(
-        store=JobStore(sessions), settings=settings, open_kit=open_kit, extract=default_extractor()
+        **_stores(sessions), settings=settings, open_kit=open_kit, extract=default_extractor()
     )
 
 
 async def extract_trajectories(tree: Tree, claim: ClaimedJob, kit: JobKit) -> list[dict[str, Any]]:
-    """Valuable and rollback trajectories as rows: one chat (policy prompt + answer) per step."""
-    config = ExtractionConfig.of(claim.spec)
-    result = await extract(tree, config, kit.reflector)
+    """Valuable and rollback trajectories as the job stores them: one chat per step."""
+    result = await extract(tree, ExtractionConfig.of(claim.spec), kit.reflector)
     for error in result.errors:
         log.warning("job %s: %s", claim.id, error)
-    return [
-        {
-            "kind": traj.kind,
-            "node_path": list(traj.node_path),
-            "value": traj.value,
-            "messages": [
-                {
-                    "node_id": step.node_id,
-                    "action": step.action,
-                    "messages": step_messages(tree.objective, step),
-                }
-                for step in traj.steps
-            ],
-        }
-        for traj in result.trajectories
-    ]
+    return trajectory_rows(tree.objective, result.trajectories)
+
+
+def _stores(sessions: sessionmaker[Session]) -> dict[str, Any]:
+    return {"lifecycle": JobLifecycle(sessions), "queries": JobQueries(sessions)}
 
 
 def default_extractor() -> Extract:

@@ -9,7 +9,7 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
-from pydantic import AfterValidator, BaseModel, Field
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field
 
 from common.job_spec import SearchOptions
 
@@ -37,13 +37,20 @@ class JobCreate(SearchOptions):
     task_id: StoredText | None = Field(default=None, max_length=128)
 
 
-class Progress(BaseModel):
+class FromRow(BaseModel):
+    """A response read off a table row (``model_validate(row)``); a field named otherwise than its
+    column says which column with ``validation_alias``."""
+
+    model_config = ConfigDict(from_attributes=True, populate_by_name=True)
+
+
+class Progress(FromRow):
     iterations: int
-    nodes: int
+    nodes: int = Field(validation_alias="node_count")
     best_value: float
     cache_hits: int
     cache_misses: int
-    trajectories: int
+    trajectories: int = Field(validation_alias="trajectory_count")
     search_time_s: float
 
 
@@ -55,7 +62,7 @@ class RoleCost(BaseModel):
     latency_s: float = 0.0
 
 
-class Cost(BaseModel):
+class Cost(FromRow):
     prompt_tokens: int
     completion_tokens: int
     total_tokens: int
@@ -64,7 +71,7 @@ class Cost(BaseModel):
     by_role: dict[str, RoleCost] = Field(default_factory=dict)
 
 
-class JobSummary(BaseModel):
+class JobSummary(FromRow):
     id: str
     status: JobStatusName
     objective: str
@@ -74,7 +81,7 @@ class JobSummary(BaseModel):
     cancel_requested: bool
     error: str | None
     iterations: int
-    nodes: int
+    nodes: int = Field(validation_alias="node_count")
     best_value: float
     created_at: datetime
     finished_at: datetime | None
@@ -109,9 +116,9 @@ class BulkResult(BaseModel):
     rejected: list[RejectedConfig]
 
 
-class TreeNode(BaseModel):
-    id: int
-    parent_id: int | None
+class TreeNode(FromRow):
+    id: int = Field(validation_alias="node_index")
+    parent_id: int | None = Field(validation_alias="parent_index")
     depth: int
     action: str | None
     reasoning: str
@@ -134,7 +141,7 @@ class TreeView(BaseModel):
     nodes: list[TreeNode]
 
 
-class TrajectoryStepView(BaseModel):
+class TrajectoryStepView(FromRow):
     """One training sample: on ``node_id``'s page the agent should answer ``messages[-1]``."""
 
     node_id: int
@@ -142,12 +149,12 @@ class TrajectoryStepView(BaseModel):
     messages: list[dict[str, str]] = Field(description="system, user (the policy prompt), assistant")
 
 
-class TrajectoryView(BaseModel):
+class TrajectoryView(FromRow):
     ordinal: int
     kind: Literal["valuable", "rollback"]
     node_path: list[int] = Field(description="rollback: root..P, S, P, C, ..., target")
     value: float
-    steps: list[TrajectoryStepView]
+    steps: list[TrajectoryStepView] = Field(validation_alias="messages")
 
 
 class TrajectoryList(BaseModel):

@@ -15,7 +15,7 @@ Delivery is at least once, and a job is safe to deliver twice:
 - ``worker_prefetch_multiplier=1``: a worker holds only the job it runs, so a long job never keeps
   a queued one waiting behind it while other workers are idle.
 - The redelivered job resumes from the tree in the database (``services.search.runner``), and a
-  worker that lost its lease to a newer delivery stops writing (``services.search.store``).
+  worker that lost its lease to a newer delivery stops writing (``services.search.jobs.lifecycle``).
 """
 
 from __future__ import annotations

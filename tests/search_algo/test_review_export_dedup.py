@@ -14,18 +14,17 @@ from collections import Counter
 
 import pytest
 
-from common.db import Job, Trajectory, session_factory, transaction
+from common.db import session_factory, transaction
 from common.db.session import make_engine
 from common.job_spec import JobSpec
 from common.llm.scripted import ScriptedBackend
 from common.schemas import Usage
 from common.settings import RewardSettings, Settings
 from services.reward.role import Reward
-from services.search.jobs import JobService
+from services.search.jobs import ClaimedJob, Job, JobService, Trajectory
 from services.search.mcts import Tree
 from services.search.runner import JobKit, extract_trajectories
-from services.search.store import ClaimedJob
-from services.search.trajectories import ExtractionConfig, extract, sft_records
+from services.search.trajectories import ExtractionConfig, extract, sft_records, trajectory_rows
 from tests.search_service.databases import create_database, drop_database
 
 OBJECTIVE = "Find the reviews of the blue kettle"
@@ -99,7 +98,7 @@ def test_sft_records_send_a_shared_step_once():
     result = extracted(shared_prefix_tree())
     assert len(result.valuable) == 2 and len(result.rollback) == 1
     steps = sum(len(t.steps) for t in result.trajectories)
-    records = list(sft_records(OBJECTIVE, result.trajectories, job_id="j"))
+    records = list(sft_records(trajectory_rows(OBJECTIVE, result.trajectories), job_id="j"))
     chats = Counter(json.dumps(r["messages"]) for r in records)
     assert max(chats.values()) == 1
     # the two valuable paths share root->results and results->kettle: two repeats dropped
@@ -150,7 +149,7 @@ def test_the_rest_export_sends_a_shared_step_once_per_job(sessions):
         session.add_all(jobs)
         session.flush()
         for job in jobs:
-            session.add_all(Trajectory(job_id=job.id, ordinal=i, **row) for i, row in enumerate(rows))
+            session.add_all(Trajectory(job_id=job.id, **row) for row in rows)
         ids = [job.id for job in jobs]
     service = JobService(sessions, Settings(_env_file=None), enqueue=lambda job_id: None)
     one = [json.loads(line) for line in service.export_lines(job_id=ids[0])]

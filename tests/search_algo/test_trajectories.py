@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import asyncio
-import io
 import json
 import re
 from collections import Counter
@@ -23,14 +22,14 @@ from services.search.trajectories import (
     TextSimilarityComparer,
     extract,
     is_failed,
-    jsonl_lines,
+    jsonl_line,
     prune,
     sft_records,
-    validate_record,
+    trajectory_rows,
     valuable_trajectories,
-    write_jsonl,
 )
 
+from .records import validate_record
 from .site import OBJECTIVE, mcts_config, page_cache, scripted_models
 
 
@@ -330,7 +329,7 @@ def test_a_tree_without_anything_valuable_gives_no_trajectories():
     tree.add_child(0, action="click [1]", observation="p", reward_value=0.0, value=0.0)
     result = run(extract(tree, ExtractionConfig.of(JobSpec()), RecordingReflector()))
     assert result.valuable == [] and result.rollback == [] and not result.errors
-    assert list(sft_records(OBJECTIVE, result.trajectories)) == []
+    assert list(sft_records(trajectory_rows(OBJECTIVE, result.trajectories))) == []
 
 
 def test_without_a_reflector_there_are_no_rollbacks(searched):
@@ -343,13 +342,13 @@ def test_without_a_reflector_there_are_no_rollbacks(searched):
 
 def test_jsonl_records_are_the_policy_prompt_and_the_paper_answer(site, searched):
     result = run(extract(searched, ExtractionConfig.of(JobSpec()), RecordingReflector()))
-    records = list(sft_records(OBJECTIVE, result.trajectories, job_id="job-1", task_id="7"))
+    rows = trajectory_rows(OBJECTIVE, result.trajectories)
+    records = list(sft_records(rows, job_id="job-1", task_id="7"))
     assert len(records) == sum(len(t.steps) for t in result.trajectories)
-    out = io.StringIO()
-    assert write_jsonl(records, out) == len(records)
-    lines = out.getvalue().splitlines()
-    assert lines == [line.rstrip("\n") for line in jsonl_lines(records)]
+    lines = "".join(jsonl_line(r) for r in records).splitlines()
     parsed = [json.loads(line) for line in lines]
+    for record in parsed:
+        validate_record(record)
     steps = [s for t in result.trajectories for s in t.steps]
     for record, step in zip(parsed, steps, strict=True):
         assert [m["role"] for m in record["messages"]] == ["system", "user", "assistant"]
@@ -374,7 +373,7 @@ def test_records_render_through_a_real_chat_template(site, searched):
 
     tokenizer = AutoTokenizer.from_pretrained(tiny_qwen2_checkpoint())
     result = run(extract(searched))
-    record = next(sft_records(OBJECTIVE, result.valuable))
+    record = next(sft_records(trajectory_rows(OBJECTIVE, result.valuable)))
     text = tokenizer.apply_chat_template(record["messages"], tokenize=False)
     contents = [m["content"] for m in record["messages"]]
     positions = [text.index(c) for c in contents]
@@ -394,5 +393,3 @@ def test_validate_record_rejects_what_sft_loaders_would_choke_on():
     for record in bad:
         with pytest.raises(ValueError):
             validate_record(record)
-    with pytest.raises(ValueError):
-        write_jsonl(bad[:1], io.StringIO())

@@ -14,8 +14,9 @@ import httpx
 from kombu import Connection
 from sqlalchemy import inspect
 
-from common.db import Job, make_engine, session_factory, transaction
+from common.db import make_engine, session_factory, transaction
 from common.settings import Settings
+from services.search.jobs import Job
 from services.search.worker import enqueue_job, make_celery
 from tests.search_service.harness import BROKER, ROOT
 

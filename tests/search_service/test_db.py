@@ -12,8 +12,9 @@ from alembic.migration import MigrationContext
 from sqlalchemy import inspect, select
 from sqlalchemy.exc import IntegrityError
 
-from common.db import Base, CollectionRun, Job, Node, Transition, make_engine, session_factory, transaction
+from common.db import Base, CollectionRun, Transition, make_engine, session_factory, transaction
 from common.db.migrate import upgrade
+from services.search.jobs import Job, Node
 
 ROOT = Path(__file__).resolve().parents[2]
 TABLES = {

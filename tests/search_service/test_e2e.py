@@ -8,8 +8,8 @@ import json
 import redis
 from sqlalchemy import func, select
 
-from common.db import ModelCall, Node
-from services.search.trajectories import validate_record
+from services.search.jobs import ModelCall, Node
+from tests.search_algo.records import validate_record
 from tests.search_service.harness import REDIS
 from tests.search_service.scripted_site import GOAL_URL, OBJECTIVE, PRODUCT_URL, Script, Site
 

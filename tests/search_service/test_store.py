@@ -10,18 +10,29 @@ import pytest
 from sqlalchemy import select
 
 from common.cache import MemoryPageCache
-from common.db import Job, ModelCall, Node, make_engine, session_factory, transaction
+from common.db import make_engine, session_factory, transaction
 from common.db.migrate import upgrade
 from common.llm.scripted import ScriptedBackend
 from common.schemas import Usage
 from common.settings import Settings
 from services.policy.role import Policy
 from services.reward.role import Reward
-from services.search.jobs import JobService
+from services.search.jobs import (
+    CallRecord,
+    ClaimedJob,
+    ClaimRefused,
+    IterationWrite,
+    Job,
+    JobLifecycle,
+    JobQueries,
+    JobService,
+    LeaseLost,
+    ModelCall,
+    Node,
+)
 from services.search.mcts import IterationReport
 from services.search.runner import local_environment, run_job
 from services.search.schemas import JobCreate
-from services.search.store import CallRecord, ClaimedJob, ClaimRefused, IterationWrite, JobStore, LeaseLost
 from services.world_model.role import WorldModel
 from tests.search_service.scripted_site import OBJECTIVE, Script, Site
 
@@ -33,8 +44,8 @@ def new_job(sessions, site: Site) -> str:
     return job.id
 
 
-def one_iteration(store: JobStore, claim: ClaimedJob, iteration: int = 0) -> IterationWrite:
-    tree = store.load_tree(claim.id, claim.objective)
+def one_iteration(store: JobLifecycle, claim: ClaimedJob, iteration: int = 0) -> IterationWrite:
+    tree = JobQueries(store.sessions).search_tree(claim.id, claim.objective)
     child = tree.add_child(
         0,
         action="click [12]",
@@ -58,7 +69,7 @@ def one_iteration(store: JobStore, claim: ClaimedJob, iteration: int = 0) -> Ite
 
 
 def test_a_newer_delivery_fences_off_the_old_one(sessions, site: Site) -> None:
-    store = JobStore(sessions)
+    store = JobLifecycle(sessions)
     job_id = new_job(sessions, site)
     old = store.claim(job_id, "worker-a", max_attempts=5)
     new = store.claim(job_id, "worker-b", max_attempts=5)  # e.g. redelivered while "a" looked dead
@@ -79,7 +90,7 @@ def test_a_newer_delivery_fences_off_the_old_one(sessions, site: Site) -> None:
 
 
 def test_an_iteration_is_all_or_nothing(sessions, site: Site) -> None:
-    store = JobStore(sessions)
+    store = JobLifecycle(sessions)
     job_id = new_job(sessions, site)
     claim = store.claim(job_id, "w", max_attempts=5)
     store.save_iteration(job_id, claim.lease, one_iteration(store, claim))
@@ -100,7 +111,7 @@ def test_an_iteration_is_all_or_nothing(sessions, site: Site) -> None:
 
 
 def test_a_job_that_keeps_killing_its_worker_is_failed_after_max_attempts(sessions, site: Site) -> None:
-    store = JobStore(sessions)
+    store = JobLifecycle(sessions)
     job_id = new_job(sessions, site)
     for _ in range(3):
         assert isinstance(store.claim(job_id, "w", max_attempts=3), ClaimedJob)

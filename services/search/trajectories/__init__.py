@@ -1,13 +1,7 @@
 """Trajectory collection (paper section 3.3): prune, valuable and rollback extraction, SFT export."""
 
 from services.search.trajectories.compare import ActionView, Comparer, TextSimilarityComparer
-from services.search.trajectories.export import (
-    jsonl_lines,
-    sft_records,
-    step_messages,
-    validate_record,
-    write_jsonl,
-)
+from services.search.trajectories.export import jsonl_line, sft_records, step_messages, trajectory_rows
 from services.search.trajectories.extract import (
     ExtractionConfig,
     ExtractionResult,
@@ -33,12 +27,11 @@ __all__ = [
     "TrajectoryStep",
     "extract",
     "is_failed",
-    "jsonl_lines",
+    "jsonl_line",
     "prune",
     "rollback_trajectories",
     "sft_records",
     "step_messages",
-    "validate_record",
+    "trajectory_rows",
     "valuable_trajectories",
-    "write_jsonl",
 ]

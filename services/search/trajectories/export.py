@@ -1,30 +1,29 @@
-"""Trajectories as chat-format SFT records (JSONL), one record per training step.
+"""Trajectories as a job stores them, and as chat-format SFT records (JSONL), one per training step.
 
-Each record's ``messages`` are the policy prompt exactly as the policy service builds it
+Each step's ``messages`` are the policy prompt exactly as the policy service builds it
 (``common.prompts.policy_messages``: system + user) and the answer in the paper's format
 (``common.prompts.policy_reply``: "Let's think step-by-step. ... In summary, the next action I
 will perform is ```...```"). TRL's SFTTrainer reads the ``messages`` column as a conversational
 dataset; LLaMA-Factory reads it with ``"formatting": "sharegpt"`` and the openai-style tags
 (see docs/architecture.md). The other fields are metadata for filtering and tracing.
 
-A step shared by several trajectories of one tree (the common prefix of valuable paths that part
-below it; the go_back turn of a failed sibling beside several valuable children) gives the very
-same chat each time. It is exported once, with the first trajectory's indices: a repeat adds no
-information and would weight a tree's shallow steps by the number of targets below them. The
-stored trajectories stay whole.
+``sft_records`` is the one record builder (the REST export, the CLI's export and the demo all go
+through it). A step shared by several trajectories of one tree (the common prefix of valuable
+paths that part below it; the go_back turn of a failed sibling beside several valuable children)
+gives the very same chat each time: it is exported once, with the first trajectory's indices. A
+repeat adds no information and would weight a tree's shallow steps by the number of targets
+below them. The stored trajectories stay whole.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
-from collections.abc import Iterable, Iterator
-from typing import IO, Any
+from collections.abc import Iterable, Iterator, Mapping
+from typing import Any
 
 from common.prompts import policy_messages, policy_reply
 from services.search.trajectories.extract import Trajectory, TrajectoryStep
-
-ROLES = ("system", "user", "assistant")
 
 
 def step_messages(objective: str, step: TrajectoryStep) -> list[dict[str, str]]:
@@ -32,59 +31,52 @@ def step_messages(objective: str, step: TrajectoryStep) -> list[dict[str, str]]:
     return [*prompt, {"role": "assistant", "content": policy_reply(step.reasoning, step.action)}]
 
 
+def trajectory_rows(objective: str, trajectories: Iterable[Trajectory]) -> list[dict[str, Any]]:
+    """What a job stores of its trajectories (the ``trajectories`` table's columns): each step
+    as its chat, ready for export."""
+    return [
+        {
+            "ordinal": ordinal,
+            "kind": traj.kind,
+            "node_path": list(traj.node_path),
+            "value": traj.value,
+            "messages": [
+                {"node_id": step.node_id, "action": step.action, "messages": step_messages(objective, step)}
+                for step in traj.steps
+            ],
+        }
+        for ordinal, traj in enumerate(trajectories)
+    ]
+
+
 def messages_key(messages: list[dict[str, str]]) -> bytes:
     """A digest that is equal for equal chats (what the export de-duplicates on)."""
     return hashlib.sha256(json.dumps(messages, ensure_ascii=False, sort_keys=True).encode()).digest()
 
 
-def sft_records(
-    objective: str, trajectories: Iterable[Trajectory], **metadata: Any
-) -> Iterator[dict[str, Any]]:
-    """One record per distinct step (the trajectories are one tree's); ``metadata`` (job_id,
-    task_id, ...) is copied into every record."""
+def sft_records(rows: Iterable[Mapping[str, Any]], **metadata: Any) -> Iterator[dict[str, Any]]:
+    """One job's stored trajectories (``trajectory_rows``), one record per distinct step, in order;
+    ``metadata`` (job_id, task_id, ...) is copied into every record."""
     seen: set[bytes] = set()
-    for t_index, traj in enumerate(trajectories):
-        for s_index, step in enumerate(traj.steps):
-            messages = step_messages(objective, step)
-            key = messages_key(messages)
+    for row in rows:
+        for step_index, step in enumerate(row["messages"]):
+            key = messages_key(step["messages"])
             if key in seen:
                 continue
             seen.add(key)
             yield {
-                "messages": messages,
+                "messages": step["messages"],
                 **metadata,
-                "kind": traj.kind,
-                "trajectory_index": t_index,
-                "step_index": s_index,
-                "node_path": list(traj.node_path),
-                "node_id": step.node_id,
-                "action": step.action,
-                "value": traj.value,
+                "kind": row["kind"],
+                "trajectory_index": row["ordinal"],
+                "step_index": step_index,
+                "node_path": list(row["node_path"]),
+                "node_id": step["node_id"],
+                "action": step["action"],
+                "value": row["value"],
             }
 
 
-def validate_record(record: dict[str, Any]) -> None:
-    """Raise ValueError unless ``record`` is a system/user/assistant chat with text contents."""
-    messages = record.get("messages")
-    if not isinstance(messages, list) or [m.get("role") for m in messages] != list(ROLES):
-        raise ValueError("messages must be exactly system, user, assistant")
-    for m in messages:
-        if set(m) != {"role", "content"} or not isinstance(m["content"], str) or not m["content"].strip():
-            raise ValueError(f"{m.get('role')} message needs a non-empty string content and no other keys")
-
-
-def write_jsonl(records: Iterable[dict[str, Any]], out: IO[str]) -> int:
-    """Write one JSON object per line (UTF-8 text, not ASCII-escaped); returns the count."""
-    count = 0
-    for record in records:
-        validate_record(record)
-        out.write(json.dumps(record, ensure_ascii=False) + "\n")
-        count += 1
-    return count
-
-
-def jsonl_lines(records: Iterable[dict[str, Any]]) -> Iterator[str]:
-    """The lines of ``write_jsonl``, for a streamed HTTP response."""
-    for record in records:
-        validate_record(record)
-        yield json.dumps(record, ensure_ascii=False) + "\n"
+def jsonl_line(record: dict[str, Any]) -> str:
+    """One record as a JSON Lines line (UTF-8 text, not ASCII-escaped)."""
+    return json.dumps(record, ensure_ascii=False) + "\n"

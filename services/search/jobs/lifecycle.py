@@ -1,21 +1,22 @@
-"""The search tree in the database: claim a job, write each iteration atomically, resume after a crash.
+"""Every write of a job's status, and the tree writes that go with it: claim, commit, finish, cancel.
 
 Two guarantees make a redelivered job safe:
 
-- **One transaction per iteration.** An iteration's new nodes, its updated ancestors, its model
-  calls and the job's counters are committed together, so a worker killed mid-iteration leaves the
-  tree exactly as it was after the previous iteration; the resumed job re-runs the lost iteration
-  with that iteration's own seeded generator and produces the same nodes.
+- **One transaction per commit.** A commit's new nodes, its updated ancestors, its model calls and
+  the job's counters are written together, so a worker killed mid-search leaves the tree exactly as
+  it was after the previous commit; the resumed job re-runs the lost work with the same seeded
+  generators (``services.seeds``) and produces the same nodes.
 - **A lease, fenced on every write.** Each delivery that claims the job increments
   ``jobs.attempts`` and writes only ``WHERE attempts = <its claim>``. A worker that was presumed
   dead but is still running (a network partition, a broker timeout) finds its lease gone at its
   next commit and stops, instead of writing a second copy of the tree. ``UNIQUE(job_id,
   node_index)`` backs this up at the database level.
 
-On Postgres an iteration's commit does not wait for its WAL flush (``synchronous_commit = off``
-for that transaction only): a database crash may lose the last few iterations, never part of one,
-and the resumed job re-runs them exactly as after a worker crash. The job's final commit (status,
-trajectories) is durable as usual.
+On Postgres a search commit does not wait for its WAL flush (``synchronous_commit = off`` for that
+transaction only): a database crash may lose the last few commits, never part of one, and the
+resumed job re-runs them exactly as after a worker crash. The job's final commit (status,
+trajectories) is durable as usual. The API's writes (cancel, a job the broker refused) take the
+row lock instead of a lease: they happen outside any delivery.
 """
 
 from __future__ import annotations
@@ -27,10 +28,20 @@ from typing import Any
 from sqlalchemy import bindparam, delete, insert, select, text, update
 from sqlalchemy.orm import Session, sessionmaker
 
-from common.db import CallOutcome, Job, JobStatus, ModelCall, Node, Trajectory, transaction
+from common.db import transaction
 from common.db.base import utcnow
 from common.job_spec import JobSpec, stored_spec
 from common.schemas import Usage
+from services.search.jobs.tables import (
+    UPDATED_NODE_FIELDS,
+    CallOutcome,
+    Job,
+    JobStatus,
+    ModelCall,
+    Node,
+    Trajectory,
+    node_row,
+)
 from services.search.mcts import IterationReport, Tree
 from services.search.mcts import Node as TreeNode
 
@@ -93,38 +104,13 @@ class IterationWrite:
     calls: list[CallRecord] = field(default_factory=list)
 
 
-_MUTABLE = (
-    "action", "reasoning", "observation", "url", "score", "reason", "reward_value", "value", "visits",
-    "terminal", "terminal_reason", "expanded", "unexpandable_reason",
-)  # fmt: skip
-
-
-# What backpropagation and expansion change on a node that is already stored (pages never change).
-_UPDATED = ("value", "visits", "terminal", "terminal_reason", "expanded", "unexpandable_reason")
-
-
-def node_row(job_id: str, node: TreeNode) -> dict[str, Any]:
-    row = {name: getattr(node, name) for name in _MUTABLE}
-    row.update(job_id=job_id, node_index=node.id, parent_index=node.parent_id, depth=node.depth)
-    return row
-
-
-def tree_node(row: Node) -> TreeNode:
-    return TreeNode(
-        id=row.node_index,
-        parent_id=row.parent_index,
-        depth=row.depth,
-        **{name: getattr(row, name) for name in _MUTABLE},
-    )
-
-
-class JobStore:
-    """Job state transitions and tree writes for the runner."""
+class JobLifecycle:
+    """The job's status transitions and the tree writes fenced by them."""
 
     def __init__(self, sessions: sessionmaker[Session]) -> None:
         self.sessions = sessions
 
-    # --- lifecycle --------------------------------------------------------------------------------
+    # --- a worker's delivery ----------------------------------------------------------------------
 
     def claim(self, job_id: str, worker_id: str, max_attempts: int) -> ClaimedJob | ClaimRefused:
         """Take the job for this delivery: bump the lease, mark it running, plant the root node."""
@@ -169,18 +155,6 @@ class JobStore:
                 resumed=resumed,
             )
 
-    def load_tree(self, job_id: str, objective: str) -> Tree:
-        """The job's tree as far as it was committed."""
-        with self.sessions() as session:
-            rows = session.scalars(select(Node).where(Node.job_id == job_id).order_by(Node.node_index)).all()
-        return Tree.from_nodes(objective, [tree_node(r) for r in rows])
-
-    def cancel_requested(self, job_id: str) -> bool:
-        with self.sessions() as session:
-            return bool(session.scalar(select(Job.cancel_requested).where(Job.id == job_id)))
-
-    # --- writes -----------------------------------------------------------------------------------
-
     def save_iteration(self, job_id: str, lease: int, write: IterationWrite) -> bool:
         """Commit one iteration, or nothing (``LeaseLost`` when another delivery owns the job).
 
@@ -217,8 +191,8 @@ class JobStore:
                 raise LeaseLost(f"job {job_id}: lease {lease} lost before iteration {report.iteration}")
             if report.new_nodes:
                 session.execute(insert(Node), [node_row(job_id, n) for n in report.new_nodes])
-            self._update_nodes(session, job_id, report.updated_nodes)
-            self._add_calls(session, job_id, report.iteration, write.calls)
+            _update_nodes(session, job_id, report.updated_nodes)
+            _add_calls(session, job_id, report.iteration, write.calls)
         return bool(cancel_requested)
 
     def finish(
@@ -235,20 +209,19 @@ class JobStore:
         """End the job; its trajectories (replacing any earlier attempt's) land in the same transaction."""
         calls = calls or []
         with transaction(self.sessions) as session:
-            job = self._fenced(session, job_id, lease)
+            job = _fenced(session, job_id, lease)
             _finish(job, status, stop_reason)
             job.error = error
             if trajectories is not None:
                 session.execute(delete(Trajectory).where(Trajectory.job_id == job_id))
-                for ordinal, t in enumerate(trajectories):
-                    session.add(Trajectory(job_id=job_id, ordinal=ordinal, **t))
+                session.add_all(Trajectory(job_id=job_id, **t) for t in trajectories)
                 job.trajectory_count = len(trajectories)
             for call in calls:
                 job.prompt_tokens += call.prompt_tokens
                 job.completion_tokens += call.completion_tokens
                 job.model_calls += 1
                 job.model_failures += call.outcome != CallOutcome.OK
-            self._add_calls(session, job_id, None, calls)
+            _add_calls(session, job_id, None, calls)
 
     def fail(self, job_id: str, lease: int | None, error: str) -> None:
         """Record an unexpected error; with ``lease`` None the job is failed whoever holds it."""
@@ -256,62 +229,82 @@ class JobStore:
             job = (
                 session.get(Job, job_id, with_for_update=True)
                 if lease is None
-                else self._fenced(session, job_id, lease)
+                else _fenced(session, job_id, lease)
             )
             if job is None:
                 return
             _finish(job, JobStatus.FAILED, "error")
             job.error = error
 
-    # --- helpers ----------------------------------------------------------------------------------
+    # --- the API's writes -------------------------------------------------------------------------
 
-    @staticmethod
-    def _fenced(session: Session, job_id: str, lease: int) -> Job:
-        job = session.get(Job, job_id, with_for_update=True)
-        if job is None or job.attempts != lease:
-            raise LeaseLost(f"job {job_id}: lease {lease} lost")
-        return job
+    def cancel(self, job_id: str) -> str | None:
+        """Request the cancel; a queued job is cancelled at once. Returns the status it had, or None
+        when there is no such job; a finished job is left as it is."""
+        with transaction(self.sessions) as session:
+            job = session.get(Job, job_id, with_for_update=True)
+            if job is None or JobStatus(job.status).finished:
+                return None if job is None else job.status
+            status = job.status
+            job.cancel_requested = True
+            if job.status == JobStatus.QUEUED.value:
+                _finish(job, JobStatus.CANCELLED, "cancelled")
+            return status
 
-    @staticmethod
-    def _update_nodes(session: Session, job_id: str, nodes: list[TreeNode]) -> None:
-        if not nodes:
-            return
-        table = Node.__table__
-        stmt = (
-            table.update()
-            .where(table.c.job_id == bindparam("b_job_id"), table.c.node_index == bindparam("b_node_index"))
-            .values({name: bindparam(f"b_{name}") for name in (*_UPDATED, "updated_at")})
-        )
-        now = utcnow()
-        params = []
-        for node in nodes:
-            row = {f"b_{name}": getattr(node, name) for name in _UPDATED}
-            row.update(b_job_id=job_id, b_node_index=node.id, b_updated_at=now)
-            params.append(row)
-        session.connection().execute(stmt, params)
-
-    @staticmethod
-    def _add_calls(session: Session, job_id: str, iteration: int | None, calls: list[CallRecord]) -> None:
-        if calls:
-            session.execute(
-                insert(ModelCall),
-                [
-                    {
-                        "job_id": job_id,
-                        "iteration": iteration,
-                        "role": c.role,
-                        "prompt_tokens": c.prompt_tokens,
-                        "completion_tokens": c.completion_tokens,
-                        "latency_s": c.latency_s,
-                        "outcome": c.outcome.value,
-                        "error": c.error,
-                    }
-                    for c in calls
-                ],
-            )
+    def fail_unqueued(self, job_ids: list[str], reason: str) -> None:
+        """Stored jobs the broker did not take: failed with the reason, never left queued."""
+        with transaction(self.sessions) as session:
+            for job in session.scalars(select(Job).where(Job.id.in_(job_ids))):
+                _finish(job, JobStatus.FAILED, None)
+                job.error = reason
 
 
 def _finish(job: Job, status: JobStatus, stop_reason: str | None) -> None:
     job.status = status.value
     job.stop_reason = stop_reason
     job.finished_at = utcnow()
+
+
+def _fenced(session: Session, job_id: str, lease: int) -> Job:
+    job = session.get(Job, job_id, with_for_update=True)
+    if job is None or job.attempts != lease:
+        raise LeaseLost(f"job {job_id}: lease {lease} lost")
+    return job
+
+
+def _update_nodes(session: Session, job_id: str, nodes: list[TreeNode]) -> None:
+    if not nodes:
+        return
+    table = Node.__table__
+    stmt = (
+        table.update()
+        .where(table.c.job_id == bindparam("b_job_id"), table.c.node_index == bindparam("b_node_index"))
+        .values({name: bindparam(f"b_{name}") for name in (*UPDATED_NODE_FIELDS, "updated_at")})
+    )
+    now = utcnow()
+    params = []
+    for node in nodes:
+        row = {f"b_{name}": getattr(node, name) for name in UPDATED_NODE_FIELDS}
+        row.update(b_job_id=job_id, b_node_index=node.id, b_updated_at=now)
+        params.append(row)
+    session.connection().execute(stmt, params)
+
+
+def _add_calls(session: Session, job_id: str, iteration: int | None, calls: list[CallRecord]) -> None:
+    if calls:
+        session.execute(
+            insert(ModelCall),
+            [
+                {
+                    "job_id": job_id,
+                    "iteration": iteration,
+                    "role": c.role,
+                    "prompt_tokens": c.prompt_tokens,
+                    "completion_tokens": c.completion_tokens,
+                    "latency_s": c.latency_s,
+                    "outcome": c.outcome.value,
+                    "error": c.error,
+                }
+                for c in calls
+            ],
+        )

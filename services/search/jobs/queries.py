@@ -1,0 +1,172 @@
+"""Every read of the job tables: lists, one job with its cost, its tree, its trajectories, the export.
+
+The responses are read off the rows (``model_validate(row)``); only the cost by role is a query
+of its own. An unknown job id is ``JobNotFound`` (a 404), never an empty answer.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from itertools import groupby
+
+from sqlalchemy import Select, case, func, select
+from sqlalchemy.orm import Session, sessionmaker
+
+from services.search.jobs.errors import JobNotFound
+from services.search.jobs.tables import CallOutcome, Job, ModelCall, Node, Trajectory, tree_node
+from services.search.mcts import Tree
+from services.search.schemas import (
+    Cost,
+    JobDetail,
+    JobPage,
+    JobSummary,
+    Progress,
+    RoleCost,
+    TrajectoryList,
+    TrajectoryView,
+    TreeNode,
+    TreeView,
+)
+from services.search.trajectories.export import jsonl_line, sft_records
+
+_TRAJECTORY_COLUMNS = ("ordinal", "kind", "node_path", "value", "messages")
+
+
+class JobQueries:
+    def __init__(self, sessions: sessionmaker[Session]) -> None:
+        self.sessions = sessions
+
+    def list_jobs(
+        self, *, status: str | None = None, task_id: str | None = None, limit: int = 50, offset: int = 0
+    ) -> JobPage:
+        query = select(Job)
+        if status:
+            query = query.where(Job.status == status)
+        if task_id:
+            query = query.where(Job.task_id == task_id)
+        with self.sessions() as session:
+            total = session.scalar(select(func.count()).select_from(query.subquery())) or 0
+            rows = session.scalars(
+                query.order_by(Job.created_at.desc(), Job.id).limit(limit).offset(offset)
+            ).all()
+        next_offset = offset + len(rows) if offset + len(rows) < total else None
+        items = [JobSummary.model_validate(r) for r in rows]
+        return JobPage(items=items, total=total, limit=limit, offset=offset, next_offset=next_offset)
+
+    def get(self, job_id: str) -> JobDetail:
+        with self.sessions() as session:
+            job = _job(session, job_id)
+            by_role = _cost_by_role(session, job_id)
+        return JobDetail(
+            **JobSummary.model_validate(job).model_dump(),
+            settings=job.settings,
+            attempts=job.attempts,
+            worker_id=job.worker_id,
+            started_at=job.started_at,
+            updated_at=job.updated_at,
+            progress=Progress.model_validate(job),
+            cost=Cost.model_validate(job).model_copy(update={"by_role": by_role}),
+        )
+
+    def tree(self, job_id: str) -> TreeView:
+        with self.sessions() as session:
+            job = _job(session, job_id)
+            rows = session.scalars(_nodes(job_id)).all()
+        return TreeView(
+            job_id=job.id, objective=job.objective, nodes=[TreeNode.model_validate(r) for r in rows]
+        )
+
+    def search_tree(self, job_id: str, objective: str) -> Tree:
+        """The job's search tree as far as it was committed (what a resumed job continues)."""
+        with self.sessions() as session:
+            rows = session.scalars(_nodes(job_id)).all()
+        return Tree.from_nodes(objective, [tree_node(r) for r in rows])
+
+    def cancel_requested(self, job_id: str) -> bool:
+        with self.sessions() as session:
+            return bool(session.scalar(select(Job.cancel_requested).where(Job.id == job_id)))
+
+    def trajectories(self, job_id: str, kind: str | None = None) -> TrajectoryList:
+        with self.sessions() as session:
+            _job(session, job_id)
+            query = select(Trajectory).where(Trajectory.job_id == job_id)
+            if kind:
+                query = query.where(Trajectory.kind == kind)
+            rows = session.scalars(query.order_by(Trajectory.ordinal)).all()
+        return TrajectoryList(job_id=job_id, items=[TrajectoryView.model_validate(r) for r in rows])
+
+    def export_lines(
+        self,
+        *,
+        job_id: str | None = None,
+        kind: str | None = None,
+        status: str | None = None,
+        task_id: str | None = None,
+        min_value: float | None = None,
+    ) -> Iterator[str]:
+        """SFT records as JSON Lines: one per distinct trajectory step of a job (``sft_records``).
+
+        Checks the job first (so an unknown id is a 404, not an empty stream), then streams rows in
+        chunks so an export of a whole cluster's output never sits in memory at once.
+        """
+        if job_id is not None:
+            with self.sessions() as session:
+                _job(session, job_id)
+        query = select(Trajectory, Job.task_id).join(Job, Job.id == Trajectory.job_id)
+        if job_id is not None:
+            query = query.where(Trajectory.job_id == job_id)
+        if kind:
+            query = query.where(Trajectory.kind == kind)
+        if status:
+            query = query.where(Job.status == status)
+        if task_id:
+            query = query.where(Job.task_id == task_id)
+        if min_value is not None:
+            query = query.where(Trajectory.value >= min_value)
+        query = query.order_by(Job.created_at, Job.id, Trajectory.ordinal).execution_options(yield_per=100)
+
+        def stream() -> Iterator[str]:
+            with self.sessions() as session:
+                for (job, task), rows in groupby(session.execute(query), lambda r: (r[0].job_id, r[1])):
+                    stored = ({c: getattr(row, c) for c in _TRAJECTORY_COLUMNS} for row, _ in rows)
+                    for record in sft_records(stored, job_id=job, task_id=task):
+                        yield jsonl_line(record)
+
+        return stream()
+
+
+def _job(session: Session, job_id: str) -> Job:
+    job = session.get(Job, job_id)
+    if job is None:
+        raise JobNotFound(f"no job with id {job_id!r}")
+    return job
+
+
+def _nodes(job_id: str) -> Select[tuple[Node]]:
+    return select(Node).where(Node.job_id == job_id).order_by(Node.node_index)
+
+
+def _cost_by_role(session: Session, job_id: str) -> dict[str, RoleCost]:
+    failed = func.sum(case((ModelCall.outcome != CallOutcome.OK.value, 1), else_=0))
+    rows = session.execute(
+        select(
+            ModelCall.role,
+            func.count(),
+            failed,
+            func.sum(ModelCall.prompt_tokens),
+            func.sum(ModelCall.completion_tokens),
+            func.sum(ModelCall.latency_s),
+        )
+        .where(ModelCall.job_id == job_id)
+        .group_by(ModelCall.role)
+    ).all()
+    return {
+        role: RoleCost(
+            calls=calls,
+            failures=int(failures or 0),
+            prompt_tokens=int(prompt or 0),
+            completion_tokens=int(completion or 0),
+            latency_s=float(latency or 0.0),
+        )
+        for role, calls, failures, prompt, completion, latency in rows
+    }

@@ -1,0 +1,213 @@
+"""The search jobs' tables: jobs, their trees, trajectories and model-call accounting.
+
+The search tree is an adjacency list keyed by ``(job_id, node_index)``: node indexes are the ids the
+search gives its nodes (root = 0, sequential per job), so the unique constraint is what makes a
+re-run batch after a worker crash unable to duplicate a node.
+"""
+
+from __future__ import annotations
+
+import enum
+from datetime import datetime
+from typing import Any
+
+from sqlalchemy import (
+    BigInteger,
+    Boolean,
+    CheckConstraint,
+    Float,
+    ForeignKey,
+    ForeignKeyConstraint,
+    Index,
+    Integer,
+    String,
+    Text,
+    UniqueConstraint,
+)
+from sqlalchemy.orm import Mapped, mapped_column, relationship
+
+from common.db.base import Base, BigIntPK, new_id, utcnow
+from services.search.mcts import Node as TreeNode
+
+
+class JobStatus(enum.StrEnum):
+    QUEUED = "queued"
+    RUNNING = "running"
+    SUCCEEDED = "succeeded"
+    FAILED = "failed"
+    CANCELLED = "cancelled"
+
+    @property
+    def finished(self) -> bool:
+        return self in (JobStatus.SUCCEEDED, JobStatus.FAILED, JobStatus.CANCELLED)
+
+
+def _in(column: str, values: list[str]) -> str:
+    return f"{column} IN ({', '.join(repr(v) for v in values)})"
+
+
+class Job(Base):
+    """One search task: what to search, with which budgets, and how far it has got (the progress row)."""
+
+    __tablename__ = "jobs"
+    __table_args__ = (
+        CheckConstraint(_in("status", [s.value for s in JobStatus]), name="status"),
+        Index("ix_jobs_status_created_at", "status", "created_at"),
+    )
+
+    id: Mapped[str] = mapped_column(String(36), primary_key=True, default=new_id)
+    # the task
+    objective: Mapped[str] = mapped_column(Text)
+    start_url: Mapped[str] = mapped_column(Text, default="")
+    start_observation: Mapped[str] = mapped_column(Text)
+    task_id: Mapped[str | None] = mapped_column(String(128), index=True)
+    task_config: Mapped[dict[str, Any] | None]
+    # budgets, seed and search knobs, as submitted (merged over the service defaults when run)
+    settings: Mapped[dict[str, Any]] = mapped_column(default=dict)
+    # lifecycle
+    status: Mapped[str] = mapped_column(String(16), default=JobStatus.QUEUED.value)
+    stop_reason: Mapped[str | None] = mapped_column(String(32))
+    cancel_requested: Mapped[bool] = mapped_column(Boolean, default=False)
+    error: Mapped[str | None] = mapped_column(Text)
+    attempts: Mapped[int] = mapped_column(Integer, default=0)
+    worker_id: Mapped[str | None] = mapped_column(String(255))
+    # progress and cost
+    iterations: Mapped[int] = mapped_column(Integer, default=0)
+    node_count: Mapped[int] = mapped_column(Integer, default=0)
+    best_value: Mapped[float] = mapped_column(Float, default=0.0)
+    prompt_tokens: Mapped[int] = mapped_column(BigInteger, default=0)
+    completion_tokens: Mapped[int] = mapped_column(BigInteger, default=0)
+    cache_hits: Mapped[int] = mapped_column(Integer, default=0)
+    cache_misses: Mapped[int] = mapped_column(Integer, default=0)
+    model_calls: Mapped[int] = mapped_column(Integer, default=0)
+    model_failures: Mapped[int] = mapped_column(Integer, default=0)
+    search_time_s: Mapped[float] = mapped_column(Float, default=0.0)
+    trajectory_count: Mapped[int] = mapped_column(Integer, default=0)
+    # timestamps
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+    started_at: Mapped[datetime | None]
+    finished_at: Mapped[datetime | None]
+    updated_at: Mapped[datetime] = mapped_column(default=utcnow, onupdate=utcnow)
+
+    nodes: Mapped[list[Node]] = relationship(
+        back_populates="job", cascade="all, delete-orphan", passive_deletes=True, lazy="raise"
+    )
+
+    @property
+    def total_tokens(self) -> int:
+        return self.prompt_tokens + self.completion_tokens
+
+
+class Node(Base):
+    """One node of a job's search tree; ``parent_index`` points at the parent's ``node_index``."""
+
+    __tablename__ = "nodes"
+    __table_args__ = (
+        UniqueConstraint("job_id", "node_index"),
+        ForeignKeyConstraint(
+            ["job_id", "parent_index"],
+            ["nodes.job_id", "nodes.node_index"],
+            name="fk_nodes_parent",
+            ondelete="CASCADE",
+        ),
+        Index("ix_nodes_job_id_parent_index", "job_id", "parent_index"),
+    )
+
+    id: Mapped[int] = mapped_column(BigIntPK, primary_key=True, autoincrement=True)
+    job_id: Mapped[str] = mapped_column(String(36), ForeignKey("jobs.id", ondelete="CASCADE"))
+    node_index: Mapped[int] = mapped_column(Integer)
+    parent_index: Mapped[int | None] = mapped_column(Integer)
+    depth: Mapped[int] = mapped_column(Integer, default=0)
+    action: Mapped[str | None] = mapped_column(Text)
+    reasoning: Mapped[str] = mapped_column(Text, default="")
+    observation: Mapped[str] = mapped_column(Text)
+    url: Mapped[str] = mapped_column(Text, default="")
+    score: Mapped[int | None] = mapped_column(Integer)
+    reason: Mapped[str] = mapped_column(Text, default="")
+    reward_value: Mapped[float | None] = mapped_column(Float)
+    value: Mapped[float] = mapped_column(Float, default=0.0)
+    visits: Mapped[int] = mapped_column(Integer, default=0)
+    terminal: Mapped[bool] = mapped_column(Boolean, default=False)
+    terminal_reason: Mapped[str | None] = mapped_column(String(64))
+    expanded: Mapped[bool] = mapped_column(Boolean, default=False)
+    unexpandable_reason: Mapped[str | None] = mapped_column(Text)
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+    updated_at: Mapped[datetime] = mapped_column(default=utcnow, onupdate=utcnow)
+
+    job: Mapped[Job] = relationship(back_populates="nodes", lazy="raise")
+
+
+class TrajectoryKind(enum.StrEnum):
+    VALUABLE = "valuable"
+    ROLLBACK = "rollback"
+
+
+class Trajectory(Base):
+    """One extracted trajectory as chat messages ready for SFT export."""
+
+    __tablename__ = "trajectories"
+    __table_args__ = (
+        CheckConstraint(_in("kind", [k.value for k in TrajectoryKind]), name="kind"),
+        UniqueConstraint("job_id", "ordinal"),
+    )
+
+    id: Mapped[int] = mapped_column(BigIntPK, primary_key=True, autoincrement=True)
+    job_id: Mapped[str] = mapped_column(String(36), ForeignKey("jobs.id", ondelete="CASCADE"), index=True)
+    ordinal: Mapped[int] = mapped_column(Integer)
+    kind: Mapped[str] = mapped_column(String(16))
+    node_path: Mapped[list[Any]]
+    messages: Mapped[list[Any]]
+    value: Mapped[float] = mapped_column(Float, default=0.0)
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+
+
+class CallOutcome(enum.StrEnum):
+    OK = "ok"
+    ERROR = "error"  # the service could not answer (HTTP error, timeout, backend down)
+    MALFORMED = "malformed"  # it answered, but not with something usable
+
+
+class ModelCall(Base):
+    """One call to a model service, for cost accounting and failure reports."""
+
+    __tablename__ = "model_calls"
+    __table_args__ = (
+        CheckConstraint(_in("outcome", [o.value for o in CallOutcome]), name="outcome"),
+        Index("ix_model_calls_job_id_role", "job_id", "role"),
+    )
+
+    id: Mapped[int] = mapped_column(BigIntPK, primary_key=True, autoincrement=True)
+    job_id: Mapped[str] = mapped_column(String(36), ForeignKey("jobs.id", ondelete="CASCADE"))
+    iteration: Mapped[int | None] = mapped_column(Integer)
+    role: Mapped[str] = mapped_column(String(32))
+    prompt_tokens: Mapped[int] = mapped_column(Integer, default=0)
+    completion_tokens: Mapped[int] = mapped_column(Integer, default=0)
+    latency_s: Mapped[float] = mapped_column(Float, default=0.0)
+    outcome: Mapped[str] = mapped_column(String(16), default=CallOutcome.OK.value)
+    error: Mapped[str | None] = mapped_column(Text)
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+
+
+# --- the search's nodes as rows and back ----------------------------------------------------------
+
+_NODE_FIELDS = (
+    "action", "reasoning", "observation", "url", "score", "reason", "reward_value", "value", "visits",
+    "terminal", "terminal_reason", "expanded", "unexpandable_reason",
+)  # fmt: skip
+# What backpropagation and expansion change on a node that is already stored (pages never change).
+UPDATED_NODE_FIELDS = ("value", "visits", "terminal", "terminal_reason", "expanded", "unexpandable_reason")
+
+
+def node_row(job_id: str, node: TreeNode) -> dict[str, Any]:
+    row = {name: getattr(node, name) for name in _NODE_FIELDS}
+    row.update(job_id=job_id, node_index=node.id, parent_index=node.parent_id, depth=node.depth)
+    return row
+
+
+def tree_node(row: Node) -> TreeNode:
+    return TreeNode(
+        id=row.node_index,
+        parent_id=row.parent_index,
+        depth=row.depth,
+        **{name: getattr(row, name) for name in _NODE_FIELDS},
+    )
