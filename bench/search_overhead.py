@@ -43,8 +43,9 @@ from example_site import scripted as replies
 from services.app import create_app
 from services.policy.role import Policy
 from services.reward.role import Reward
+from services.search.environment import job_environment, process_sessions
 from services.search.jobs import JobService
-from services.search.runner import RunResult, http_environment, process_sessions, run_job
+from services.search.runner import RunResult, run_job
 from services.search.schemas import JobCreate
 from services.world_model.role import WorldModel
 
@@ -144,8 +145,8 @@ def run_once(db_url: str, redis_url: str, delay_s: float, iterations: int, seed:
                 seed=seed,
             )
         )
-        env = http_environment(settings, sessions)
-        env.extract = None  # the search loop only: extraction runs once per job, after it
+        env = job_environment(settings, sessions)
+        env.extract = False  # the search loop only: extraction runs once per job, after it
         result = asyncio.run(run_job(job.id, env, worker_id="bench"))
         client = redis.Redis.from_url(redis_url)
         keys = list(client.scan_iter(match=f"{namespace}:*"))

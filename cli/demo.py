@@ -47,7 +47,8 @@ from common.settings import (
 from example_site import Site, load_site
 from services.app import app_from_settings
 from services.search.jobs import JobService
-from services.search.runner import RunnerEnvironment, http_environment, memory_page_cache, run_job
+from services.search.environment import RunnerEnvironment, job_environment, memory_page_cache
+from services.search.runner import run_job
 from services.search.schemas import JobCreate
 
 SCRIPTS = "example_site.scripted"
@@ -225,7 +226,7 @@ def start_services(stack: ExitStack, settings: Settings, ports: Ports) -> dict[s
 
 def demo_environment(settings: Settings, sessions: sessionmaker[Session]) -> RunnerEnvironment:
     """The worker's environment, with the page cache in memory and the demo's SQLite database."""
-    return http_environment(settings, sessions, open_cache=memory_page_cache)
+    return job_environment(settings, sessions, open_cache=memory_page_cache)
 
 
 # --- the run ---------------------------------------------------------------------------------------

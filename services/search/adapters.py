@@ -2,16 +2,20 @@
 (``ServiceClient``) or by in-process role objects (``InProcessClient``): the same adapters either way.
 
 One request per role per expansion: the policy once for the node, the world model and the reward
-model once each for all children (a batch over HTTP, concurrent calls in process).
+model once each for all children (a batch over HTTP, concurrent calls in process). The failure
+contract of ``services.search.mcts.interfaces`` is made here: a service that is unavailable
+(``ServiceUnavailableError``) becomes ``ModelOutage``, one that refuses the token
+(``UnauthorizedError``) ``ModelRefused``; everything else stays a per-item value.
+
 Every call, good or bad, is written to a ``CallLog``; the runner stores the log's records in
-``model_calls`` with the iteration that made them, which is the job's cost and failure report.
+``model_calls`` with the batch that made them, which is the job's cost and failure report.
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
-from typing import Any, Protocol
+from collections.abc import Awaitable, Sequence
+from typing import Any, Protocol, TypeVar
 
 from pydantic import BaseModel, ValidationError
 
@@ -26,11 +30,21 @@ from common.schemas import (
 from services.client import BatchItemError, ModelOutputError, ServiceUnavailableError, UnauthorizedError
 from services.roles import RoleError, RoleInputError
 from services.search.jobs import CallOutcome, CallRecord
-from services.search.mcts import Models, NodeState, Prediction, Proposal, Score, ScoreInput
+from services.search.mcts import (
+    ModelOutage,
+    ModelRefused,
+    Models,
+    NodeState,
+    Prediction,
+    Proposal,
+    Score,
+    ScoreInput,
+)
 from services.seeds import child_seed
 from services.verbs import PREDICT, PROPOSE, REFLECT, SCORE, Verb
 
-POLICY, REFLECTION = "policy", "reflection"  # call-log roles (a reflection is the reward service's)
+REFLECTION = "reflection"  # the call-log role of a reflection (served by the reward service)
+T = TypeVar("T")
 
 
 class Client(Protocol):
@@ -49,17 +63,40 @@ def outcome_of(exc: BaseException) -> CallOutcome:
     return CallOutcome.ERROR
 
 
+def contract_error(role: str, exc: BaseException) -> BaseException:
+    """The search-level error a whole call's failure stands for (see the module docstring)."""
+    if isinstance(exc, UnauthorizedError):
+        return ModelRefused(role, exc.detail)
+    if isinstance(exc, ServiceUnavailableError):
+        return ModelOutage(role, str(exc))
+    return exc
+
+
 class CallLog:
-    """The model calls of one job since the last ``drain``, and the time spent waiting on them."""
+    """The model calls of one job since the last ``drain``, and the wall time spent waiting on them.
+
+    ``wait_s`` is wall time during which at least one call was in flight: with a batch of calls
+    at once, the waits overlap and are counted once (what the engine's share of wall time needs).
+    """
 
     def __init__(self) -> None:
         self._records: list[CallRecord] = []
-        self.wait_s = 0.0  # wall time inside model calls since the log was made (never drained)
-        # the first call a service refused for its token: a setting to fix, so the runner fails the job
-        self.refused: tuple[str, UnauthorizedError] | None = None
-        # the first call since the last committed iteration that found its service unavailable
-        # (down, restarting, timing out): the runner reruns such an iteration after a wait
-        self.unavailable: tuple[str, ServiceUnavailableError] | None = None
+        self.wait_s = 0.0
+        self._in_flight = 0
+        self._since = 0.0
+
+    async def timed(self, call: Awaitable[T]) -> tuple[T, float]:
+        """Await ``call`` as one model call: its result and its own latency."""
+        started = time.perf_counter()
+        if self._in_flight == 0:
+            self._since = started
+        self._in_flight += 1
+        try:
+            return await call, time.perf_counter() - started
+        finally:
+            self._in_flight -= 1
+            if self._in_flight == 0:
+                self.wait_s += time.perf_counter() - self._since
 
     def ok(self, role: str, usage: Usage, latency_s: float) -> None:
         self._records.append(
@@ -71,28 +108,45 @@ class CallLog:
         message = f"{type(exc).__name__}: {exc}"[:2000]
         tokens = (usage.prompt_tokens, usage.completion_tokens)
         self._records.append(CallRecord(role, outcome_of(exc), *tokens, latency_s, message))
-        if isinstance(exc, UnauthorizedError) and self.refused is None:
-            self.refused = (role, exc)
-        if isinstance(exc, ServiceUnavailableError) and self.unavailable is None:
-            self.unavailable = (role, exc)
 
     def drain(self) -> list[CallRecord]:
         records, self._records = self._records, []
         return records
 
 
+async def _one(log: CallLog, client: Client, verb: Verb, request: BaseModel, role: str) -> Any:
+    """One call, logged; a failure is raised (as ``contract_error`` says)."""
+    started = time.perf_counter()
+    try:
+        response, elapsed = await log.timed(client.call(verb, request))
+    except Exception as exc:
+        log.failed(role, exc, time.perf_counter() - started)
+        raised = contract_error(verb.role, exc)
+        if raised is exc:
+            raise
+        raise raised from exc
+    log.ok(role, response.usage, response.usage.latency_s or elapsed)
+    return response
+
+
 async def _batch(log: CallLog, client: Client, verb: Verb, requests: list[Any]) -> list[Any]:
-    """Run one batch and log one call per item; a whole-batch failure fails every item."""
+    """One batch, one logged call per item; a failure of the whole request fails every item, and
+    an outage or refusal of the service is raised."""
     role = verb.role
     started = time.perf_counter()
     try:
-        results = list(await client.call_batch(verb, requests))
+        results, elapsed = await log.timed(client.call_batch(verb, requests))
+        results = list(results)
         if len(results) != len(requests):
             raise ValueError(f"{role}: {len(results)} results for {len(requests)} requests")
     except Exception as exc:  # the whole request failed: every item failed with it
-        results = [exc] * len(requests)
-    elapsed = time.perf_counter() - started
-    log.wait_s += elapsed
+        elapsed = time.perf_counter() - started
+        for _ in requests:
+            log.failed(role, exc, elapsed)
+        raised = contract_error(role, exc)
+        if raised is not exc:
+            raise raised from exc
+        return [exc] * len(requests)
     for result in results:
         if isinstance(result, Exception):
             log.failed(role, result, elapsed)
@@ -118,17 +172,7 @@ class ServiceProposer:
             k=self._k,
             seed=state.seed,
         )
-        started = time.perf_counter()
-        try:
-            response = await self._client.call(PROPOSE, request)
-        except Exception as exc:
-            elapsed = time.perf_counter() - started
-            self._log.wait_s += elapsed
-            self._log.failed(POLICY, exc, elapsed)
-            raise
-        elapsed = time.perf_counter() - started
-        self._log.wait_s += elapsed
-        self._log.ok(POLICY, response.usage, response.usage.latency_s or elapsed)
+        response = await _one(self._log, self._client, PROPOSE, request, PROPOSE.role)
         error = response.shortfall.reason or None if response.shortfall else None
         return Proposal(candidates=list(response.candidates), usage=response.usage, error=error)
 
@@ -191,15 +235,7 @@ class ServiceReflector:
         self._log = log
 
     async def reflect(self, req: ReflectionRequest) -> ReflectionResponse:
-        started = time.perf_counter()
-        try:
-            response = await self._client.call(REFLECT, req)
-        except Exception as exc:
-            self._log.failed(REFLECTION, exc, time.perf_counter() - started)
-            raise
-        elapsed = time.perf_counter() - started
-        self._log.ok(REFLECTION, response.usage, response.usage.latency_s or elapsed)
-        return response
+        return await _one(self._log, self._client, REFLECT, req, REFLECTION)
 
 
 def service_models(clients: dict[str, Client], log: CallLog, k: int) -> Models:
@@ -209,3 +245,4 @@ def service_models(clients: dict[str, Client], log: CallLog, k: int) -> Models:
         predictor=ServicePredictor(clients["world_model"], log),
         scorer=ServiceScorer(clients["reward"], log),
     )
+

@@ -68,7 +68,7 @@ app = make_celery(settings)
 @worker_process_init.connect
 def _fresh_process(**_: Any) -> None:
     """A prefork child must not reuse the parent's database connections."""
-    from services.search.runner import reset_process_state
+    from services.search.environment import reset_process_state
 
     reset_process_state()
 
@@ -81,12 +81,13 @@ def run_job_task(self: Task, job_id: str) -> dict[str, Any]:
     job by ``run_job`` and end the task normally. What escapes ``run_job`` is the database itself
     failing (it could not even record the error): the task is retried later and the job resumes.
     """
-    from services.search.runner import run_job, worker_environment
+    from services.search.environment import job_environment
+    from services.search.runner import run_job
 
     redelivered = bool((self.request.delivery_info or {}).get("redelivered"))
     worker_id = f"{self.request.hostname}:{self.request.id}"
     try:
-        result = asyncio.run(run_job(job_id, worker_environment(settings), worker_id=worker_id))
+        result = asyncio.run(run_job(job_id, job_environment(settings), worker_id=worker_id))
     except Exception as exc:
         log.exception("job %s: could not run or record it; retrying", job_id)
         raise self.retry(exc=exc, countdown=INFRA_RETRY_DELAY_S) from exc

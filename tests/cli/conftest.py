@@ -19,7 +19,6 @@ from pathlib import Path
 import pytest
 import uvicorn
 
-from common.cache import MemoryPageCache
 from common.db import make_engine, session_factory
 from common.db.migrate import upgrade
 from common.llm.scripted import ScriptedBackend
@@ -28,8 +27,9 @@ from example_site import scripted
 from services.policy.role import Policy
 from services.reward.role import Reward
 from services.search.api import create_app
+from services.search.environment import local_environment
 from services.search.jobs import JobService
-from services.search.runner import local_environment, run_job
+from services.search.runner import run_job
 from services.world_model.role import WorldModel
 
 TOKEN = "cli-test-token"
@@ -60,7 +60,6 @@ def search_api(tmp_path: Path) -> Iterator[Api]:
         policy=Policy(ScriptedBackend(scripted.policy), settings.policy),
         world_model=WorldModel(ScriptedBackend(scripted.world_model), settings.world_model),
         reward=Reward(ScriptedBackend(scripted.reward), settings.reward),
-        cache_factory=lambda claim: MemoryPageCache(world_model_id="scripted/example-site", job_id=claim.id),
     )
     # one worker: jobs run one after another in a thread, as a single `websynth worker` would run them
     queued: queue.Queue[str | None] = queue.Queue()

@@ -13,7 +13,6 @@ from pathlib import Path
 import pytest
 
 from cli.client import _report_finished, stuck_reason
-from common.cache import MemoryPageCache
 from common.db import make_engine, session_factory
 from common.db.migrate import upgrade
 from common.llm.scripted import ScriptedBackend
@@ -21,8 +20,9 @@ from common.settings import Settings
 from example_site import load_site, scripted
 from services.policy.role import Policy
 from services.reward.role import Reward
+from services.search.environment import local_environment
 from services.search.jobs import JobService
-from services.search.runner import local_environment, run_job
+from services.search.runner import run_job
 from services.search.schemas import JobCreate
 from services.world_model.role import WorldModel
 
@@ -42,7 +42,6 @@ def test_the_reason_the_root_was_not_expanded_is_what_show_prints(tmp_path: Path
         policy=Policy(ScriptedBackend(_no_action), settings.policy),
         world_model=WorldModel(ScriptedBackend(scripted.world_model), settings.world_model),
         reward=Reward(ScriptedBackend(scripted.reward), settings.reward),
-        cache_factory=lambda claim: MemoryPageCache(world_model_id="scripted", job_id=claim.id),
     )
     service = JobService(sessions, settings, enqueue=lambda _job_id: None)
     site = load_site()

@@ -13,7 +13,7 @@ from services.client import InProcessClient
 from services.policy.role import Policy
 from services.reward.role import Reward
 from services.search.adapters import CallLog, service_models
-from services.search.mcts import search
+from services.search.mcts import Tree, search
 from services.world_model.role import WorldModel
 
 from .golden import canonical, load_golden
@@ -32,7 +32,8 @@ def example_search(**knobs):
     models = service_models(clients, CallLog(), knobs.pop("k", 3))
     cache = MemoryPageCache(world_model_id="scripted/example-site-world_model", job_id="golden")
     config = mcts_config(**knobs)
-    return asyncio.run(search(site.task.intent, page.text, site.task.start_url, models, config, cache))
+    tree = Tree.new(site.task.intent, page.text, site.task.start_url)
+    return asyncio.run(search(tree, models, config, cache))
 
 
 def test_the_example_task_at_seed_0_builds_the_golden_tree():

@@ -18,12 +18,10 @@ from common.db import session_factory, transaction
 from common.db.session import make_engine
 from common.job_spec import JobSpec
 from common.llm.scripted import ScriptedBackend
-from common.schemas import Usage
 from common.settings import RewardSettings, Settings
 from services.reward.role import Reward
-from services.search.jobs import ClaimedJob, Job, JobService, Trajectory
+from services.search.jobs import Job, JobService, Trajectory
 from services.search.mcts import Tree
-from services.search.runner import JobKit, extract_trajectories
 from services.search.trajectories import ExtractionConfig, extract, sft_records, trajectory_rows
 from tests.search_service.databases import create_database, drop_database
 
@@ -122,27 +120,8 @@ def sessions():
         drop_database(url)
 
 
-def claim() -> ClaimedJob:
-    return ClaimedJob(
-        id="job",
-        lease=1,
-        objective=OBJECTIVE,
-        start_url="http://shop.test/",
-        start_observation=HOME,
-        settings={"seed": 0},
-        iterations=0,
-        search_time_s=0.0,
-        usage=Usage(),
-        cache_hits=0,
-        cache_misses=0,
-        resumed=False,
-    )
-
-
 def test_the_rest_export_sends_a_shared_step_once_per_job(sessions):
-    tree = shared_prefix_tree()
-    kit = JobKit(models=None, cache=None, reflector=judge())  # type: ignore[arg-type]  # no search here
-    rows = asyncio.run(extract_trajectories(tree, claim(), kit))
+    rows = trajectory_rows(OBJECTIVE, extracted(shared_prefix_tree()).trajectories)  # what a job stores
     assert sum(len(r["messages"]) for r in rows) == 9
     with transaction(sessions) as session:
         jobs = [Job(objective=OBJECTIVE, start_observation=HOME, task_id=f"t{i}") for i in range(2)]

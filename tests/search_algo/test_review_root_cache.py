@@ -11,7 +11,7 @@ from __future__ import annotations
 import asyncio
 import re
 
-from services.search.mcts import search
+from services.search.mcts import Tree, search
 
 from .site import OBJECTIVE, Edge, Site, mcts_config, page_cache, scripted_models
 
@@ -23,9 +23,7 @@ def test_a_go_back_to_the_start_url_gets_the_real_start_page(site):
     here = Site(site.pages, edges)
     result = asyncio.run(
         search(
-            OBJECTIVE,
-            here.root.observation,
-            here.root.url,
+            Tree.new(OBJECTIVE, here.root.observation, here.root.url),
             scripted_models(here),
             mcts_config(iterations=6, seed=0),
             page_cache(),

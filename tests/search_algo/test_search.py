@@ -22,8 +22,7 @@ from services.search.mcts import (
     TerminalReason,
     Tree,
     check_budget,
-    record,
-    run_iteration,
+    run_batch,
     search,
     select,
 )
@@ -47,25 +46,23 @@ def run(coro):
 
 
 async def drive(site, config, models=None, cache=None, check=True, tree=None, start=0):
-    """The runner's loop: run_iteration until check_budget says stop, checking invariants each time."""
+    """``mcts.search`` with an on-batch hook that checks the tree invariants after every batch."""
     models = models or scripted_models(site)
     tree = tree or Tree.new(OBJECTIVE, site.root.observation, site.root.url)
-    progress = SearchProgress(iterations=start)
     selections: Counter[int] = Counter()
-    reports = []
-    while (reason := check_budget(progress, config)) is None:
-        before = len(tree)
-        report = await run_iteration(tree, config, models, cache, progress.iterations)
-        record(progress, report, tree)
-        if report.selected is None:
-            continue
-        reports.append(report)
-        selections[report.selected] += 1
-        assert [n.id for n in report.new_nodes] == list(range(before, len(tree)))
-        assert report.updated_nodes[0].id == report.selected and report.updated_nodes[-1].id == 0
+
+    async def on_batch(report):
+        first_new = len(tree) - len(report.new_nodes)
+        assert [n.id for n in report.new_nodes] == list(range(first_new, len(tree)))
+        assert report.updated_nodes[0].id == report.selected[0] and report.updated_nodes[-1].id == 0
+        selections.update(report.selected)
         if check and start == 0:
             check_tree(tree, config, selections)
-    return tree, reason, progress, reports
+        return True
+
+    progress = SearchProgress(iterations=start, nodes=len(tree))
+    result = await search(tree, models, config, cache, progress=progress, on_batch=on_batch)
+    return tree, result.stop_reason, result.progress, result.reports
 
 
 def goal_nodes(tree):
@@ -396,61 +393,26 @@ def test_check_budget_order_and_each_reason():
     assert check_budget(SearchProgress(usage=Usage(prompt_tokens=100)), config) == StopReason.TOKENS
     assert check_budget(SearchProgress(iterations=10, elapsed_s=9), config) == StopReason.ITERATIONS
     assert check_budget(SearchProgress(iterations=10, goals=1), config) == StopReason.GOAL
-    assert (
-        check_budget(SearchProgress(goals=1, tree_stop=StopReason.EXHAUSTED), config) == StopReason.EXHAUSTED
-    )
     no_goal_stop = mcts_config(stop_at_goal=False)
     assert check_budget(SearchProgress(goals=3), no_goal_stop) is None
 
 
-def test_search_convenience_loop_wall_time_cancel_and_callbacks(site):
-    models = scripted_models(site)
-    result = run(
-        search(
-            OBJECTIVE,
-            site.root.observation,
-            site.root.url,
-            models,
-            mcts_config(wall_time_s=1e-9),
-            page_cache(),
-        )
-    )
+def test_the_loop_stops_at_the_wall_time_and_when_the_hook_says_so(site):
+    def new_tree():
+        return Tree.new(OBJECTIVE, site.root.observation, site.root.url)
+
+    result = run(search(new_tree(), scripted_models(site), mcts_config(wall_time_s=1e-9), page_cache()))
     assert result.stop_reason == StopReason.WALL_TIME and result.progress.iterations == 0
 
     seen = []
 
-    async def on_iteration(report):
+    async def on_batch(report):
         seen.append(report.iteration)
+        return len(seen) < 2  # a cancel requested during the second batch
 
-    result = run(
-        search(
-            OBJECTIVE,
-            site.root.observation,
-            site.root.url,
-            scripted_models(site),
-            mcts_config(iterations=20),
-            page_cache(),
-            on_iteration=on_iteration,
-            should_cancel=lambda: len(seen) >= 2,
-        )
-    )
+    config = mcts_config(iterations=20)
+    result = run(search(new_tree(), scripted_models(site), config, page_cache(), on_batch=on_batch))
     assert result.stop_reason == StopReason.CANCELLED and seen == [0, 1] and result.progress.iterations == 2
-
-    async def cancelled():
-        return True
-
-    result = run(
-        search(
-            OBJECTIVE,
-            site.root.observation,
-            site.root.url,
-            scripted_models(site),
-            mcts_config(),
-            None,
-            should_cancel=cancelled,
-        )
-    )
-    assert result.stop_reason == StopReason.CANCELLED and len(result.tree) == 1
 
 
 def test_select_prefers_unexpanded_children_then_ucb(site):
@@ -524,8 +486,8 @@ def test_an_in_place_change_on_the_same_url_is_not_replaced_by_the_cached_page()
     tree = Tree.new("read the reviews", root, "http://shop.test/")
     cache = page_cache()
     config = mcts_config(iterations=2, seed=0, k=1)
-    first = run(run_iteration(tree, config, models, cache, 0))
-    second = run(run_iteration(tree, config, models, cache, 1))
+    first = run(run_batch(tree, config, models, cache, 0, 1))
+    second = run(run_batch(tree, config, models, cache, 1, 1))
     (listing,) = first.new_nodes
     (reviews,) = second.new_nodes
     assert listing.url == reviews.url == site.list_url

@@ -15,8 +15,9 @@ from common.llm.scripted import ScriptedBackend
 from common.settings import Settings
 from services.app import create_app
 from services.policy.role import Policy
+from services.search.environment import job_environment, memory_page_cache
 from services.search.jobs import JobService
-from services.search.runner import http_environment, memory_page_cache, run_job
+from services.search.runner import run_job
 from services.search.schemas import JobCreate
 from tests.search_service.harness import MODEL_TOKEN, ServerThread, model_services
 from tests.search_service.scripted_site import OBJECTIVE, Script, Site
@@ -68,7 +69,7 @@ def _run(tmp: Path, site: Site, down: range) -> tuple[dict, list[tuple], int]:
                 objective=OBJECTIVE, start_url=site.root_url, observation=site.root_page, iterations=6, seed=4
             )
         )
-        asyncio.run(run_job(job.id, http_environment(settings, sessions, open_cache=memory_page_cache)))
+        asyncio.run(run_job(job.id, job_environment(settings, sessions, open_cache=memory_page_cache)))
         nodes = [
             (n.id, n.parent_id, n.action, n.url, n.value, n.visits, n.terminal_reason, n.unexpandable_reason)
             for n in service.tree(job.id).nodes

@@ -9,7 +9,6 @@ from pathlib import Path
 import pytest
 from sqlalchemy import select
 
-from common.cache import MemoryPageCache
 from common.db import make_engine, session_factory, transaction
 from common.db.migrate import upgrade
 from common.llm.scripted import ScriptedBackend
@@ -17,11 +16,12 @@ from common.schemas import Usage
 from common.settings import Settings
 from services.policy.role import Policy
 from services.reward.role import Reward
+from services.search.environment import local_environment
 from services.search.jobs import (
+    BatchWrite,
     CallRecord,
     ClaimedJob,
     ClaimRefused,
-    IterationWrite,
     Job,
     JobLifecycle,
     JobQueries,
@@ -30,8 +30,8 @@ from services.search.jobs import (
     ModelCall,
     Node,
 )
-from services.search.mcts import IterationReport
-from services.search.runner import local_environment, run_job
+from services.search.mcts import BatchReport
+from services.search.runner import run_job
 from services.search.schemas import JobCreate
 from services.world_model.role import WorldModel
 from tests.search_service.scripted_site import OBJECTIVE, Script, Site
@@ -44,7 +44,7 @@ def new_job(sessions, site: Site) -> str:
     return job.id
 
 
-def one_iteration(store: JobLifecycle, claim: ClaimedJob, iteration: int = 0) -> IterationWrite:
+def one_iteration(store: JobLifecycle, claim: ClaimedJob, iteration: int = 0) -> BatchWrite:
     tree = JobQueries(store.sessions).search_tree(claim.id, claim.objective)
     child = tree.add_child(
         0,
@@ -58,14 +58,14 @@ def one_iteration(store: JobLifecycle, claim: ClaimedJob, iteration: int = 0) ->
     )
     root = tree.root
     root.visits, root.value, root.expanded = 1, 0.5, True
-    report = IterationReport(
+    report = BatchReport(
         iteration=iteration,
-        selected=0,
+        selected=[0],
         new_nodes=[child],
         updated_nodes=[root],
         usage=Usage(prompt_tokens=10, calls=1),
     )
-    return IterationWrite(report, len(tree), 0.5, 1.0, [CallRecord("policy", prompt_tokens=10)])
+    return BatchWrite(report, len(tree), 0.5, 1.0, [CallRecord("policy", prompt_tokens=10)])
 
 
 def test_a_newer_delivery_fences_off_the_old_one(sessions, site: Site) -> None:
@@ -77,12 +77,12 @@ def test_a_newer_delivery_fences_off_the_old_one(sessions, site: Site) -> None:
     assert (old.lease, new.lease, new.resumed) == (1, 2, True)
 
     with pytest.raises(LeaseLost):
-        store.save_iteration(job_id, old.lease, one_iteration(store, old))
+        store.save_batch(job_id, old.lease, one_iteration(store, old))
     with sessions() as s:
         assert s.scalars(select(Node.node_index).where(Node.job_id == job_id)).all() == [0]
         assert s.get(Job, job_id).iterations == 0
 
-    store.save_iteration(job_id, new.lease, one_iteration(store, new))
+    store.save_batch(job_id, new.lease, one_iteration(store, new))
     with sessions() as s:
         job = s.get(Job, job_id)
         assert (job.iterations, job.node_count, job.worker_id, job.model_calls) == (1, 2, "worker-b", 1)
@@ -93,13 +93,13 @@ def test_an_iteration_is_all_or_nothing(sessions, site: Site) -> None:
     store = JobLifecycle(sessions)
     job_id = new_job(sessions, site)
     claim = store.claim(job_id, "w", max_attempts=5)
-    store.save_iteration(job_id, claim.lease, one_iteration(store, claim))
+    store.save_batch(job_id, claim.lease, one_iteration(store, claim))
     # Writing iteration 0's nodes again, as iteration 1, hits UNIQUE(job_id, node_index): nothing of it stays.
     replay = one_iteration(store, claim, iteration=1)
     replay.report.new_nodes[0].id = 1
     replay.report.updated_nodes[0].visits = 99
     with pytest.raises(Exception, match="uq_nodes_job_id_node_index"):
-        store.save_iteration(job_id, claim.lease, replay)
+        store.save_batch(job_id, claim.lease, replay)
     with sessions() as s:
         job = s.get(Job, job_id)
         assert (job.iterations, job.model_calls, job.prompt_tokens) == (1, 1, 10)
@@ -107,7 +107,7 @@ def test_an_iteration_is_all_or_nothing(sessions, site: Site) -> None:
         assert len(s.scalars(select(ModelCall).where(ModelCall.job_id == job_id)).all()) == 1
     # The same iteration delivered twice is refused by the counter guard, not applied twice.
     with pytest.raises(LeaseLost):
-        store.save_iteration(job_id, claim.lease, one_iteration(store, claim, iteration=0))
+        store.save_batch(job_id, claim.lease, one_iteration(store, claim, iteration=0))
 
 
 def test_a_job_that_keeps_killing_its_worker_is_failed_after_max_attempts(sessions, site: Site) -> None:
@@ -135,7 +135,6 @@ def test_runner_without_celery_on_sqlite_with_in_process_roles(tmp_path: Path, s
         policy=Policy(ScriptedBackend(script.policy), settings.policy),
         world_model=WorldModel(ScriptedBackend(script.world_model), settings.world_model),
         reward=Reward(ScriptedBackend(script.reward), settings.reward),
-        cache_factory=lambda claim: MemoryPageCache(world_model_id="scripted", job_id=claim.id),
     )  # fmt: skip
     service = JobService(sessions, settings, enqueue=lambda _job_id: None)
     job = service.submit(

@@ -18,8 +18,9 @@ from common.db.migrate import upgrade
 from common.llm.scripted import ScriptedBackend
 from common.settings import Settings
 from services.app import create_app
+from services.search.environment import job_environment, memory_page_cache
 from services.search.jobs import JobService
-from services.search.runner import http_environment, memory_page_cache, run_job
+from services.search.runner import run_job
 from services.search.schemas import JobCreate
 from services.world_model.role import WorldModel
 from tests.search_service.harness import MODEL_TOKEN, ServerThread, model_services
@@ -48,7 +49,7 @@ def test_job_with_world_model_down_fails_naming_it_and_its_command(tmp_path: Pat
             reward={"url": urls["reward"], "auth_token": MODEL_TOKEN},
             search={"service_wait_s": 0},
         )
-        env = http_environment(settings, sessions, open_cache=memory_page_cache)
+        env = job_environment(settings, sessions, open_cache=memory_page_cache)
         service = JobService(sessions, settings, enqueue=lambda _job_id: None)
         request = JobCreate(
             objective=OBJECTIVE, start_url=site.root_url, observation=site.root_page, iterations=3
@@ -88,7 +89,7 @@ def test_a_world_model_that_comes_back_during_the_wait_is_waited_for(tmp_path: P
             reward={"url": urls["reward"], "auth_token": MODEL_TOKEN},
             search={"service_wait_s": 60},
         )
-        env = http_environment(settings, sessions, open_cache=memory_page_cache)
+        env = job_environment(settings, sessions, open_cache=memory_page_cache)
         service = JobService(sessions, settings, enqueue=lambda _job_id: None)
         request = JobCreate(
             objective=OBJECTIVE, start_url=site.root_url, observation=site.root_page, iterations=3

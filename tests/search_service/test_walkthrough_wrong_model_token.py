@@ -15,8 +15,9 @@ import pytest
 from common.db import make_engine, session_factory
 from common.db.migrate import upgrade
 from common.settings import Settings
+from services.search.environment import job_environment, memory_page_cache
 from services.search.jobs import JobService
-from services.search.runner import http_environment, memory_page_cache, run_job
+from services.search.runner import run_job
 from services.search.schemas import JobCreate
 from tests.search_service.harness import MODEL_TOKEN, model_services
 from tests.search_service.scripted_site import OBJECTIVE, Script, Site
@@ -35,7 +36,7 @@ def test_a_refused_model_token_fails_the_job_naming_the_setting(
         sections = {r: {"url": urls[r], "auth_token": MODEL_TOKEN} for r in urls}
         sections[role]["auth_token"] = "not-the-token"
         settings = Settings(_env_file=None, database_url=url, **sections)
-        env = http_environment(settings, sessions, open_cache=memory_page_cache)
+        env = job_environment(settings, sessions, open_cache=memory_page_cache)
         service = JobService(sessions, settings, enqueue=lambda _job_id: None)
         request = JobCreate(
             objective=OBJECTIVE, start_url=site.root_url, observation=site.root_page, iterations=3

@@ -3,10 +3,10 @@ service the REST API and the CLI call (``service``)."""
 
 from services.search.jobs.errors import InvalidJob, JobConflict, JobError, JobNotFound, QueueUnavailable
 from services.search.jobs.lifecycle import (
+    BatchWrite,
     CallRecord,
     ClaimedJob,
     ClaimRefused,
-    IterationWrite,
     JobLifecycle,
     LeaseLost,
 )
@@ -23,12 +23,12 @@ from services.search.jobs.tables import (
 )
 
 __all__ = [
+    "BatchWrite",
     "CallOutcome",
     "CallRecord",
     "ClaimRefused",
     "ClaimedJob",
     "InvalidJob",
-    "IterationWrite",
     "Job",
     "JobConflict",
     "JobError",

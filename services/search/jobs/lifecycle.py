@@ -42,7 +42,7 @@ from services.search.jobs.tables import (
     Trajectory,
     node_row,
 )
-from services.search.mcts import IterationReport, Tree
+from services.search.mcts import BatchReport, Tree
 from services.search.mcts import Node as TreeNode
 
 log = logging.getLogger(__name__)
@@ -96,8 +96,8 @@ class ClaimRefused:
 
 
 @dataclass
-class IterationWrite:
-    report: IterationReport
+class BatchWrite:
+    report: BatchReport
     node_count: int
     best_value: float
     search_time_s: float
@@ -155,11 +155,12 @@ class JobLifecycle:
                 resumed=resumed,
             )
 
-    def save_iteration(self, job_id: str, lease: int, write: IterationWrite) -> bool:
-        """Commit one iteration, or nothing (``LeaseLost`` when another delivery owns the job).
+    def save_batch(self, job_id: str, lease: int, write: BatchWrite) -> bool:
+        """Commit one batch, or nothing (``LeaseLost`` when another delivery owns the job, or the
+        batch was committed already: the selection count guards it).
 
         Returns the job's ``cancel_requested`` flag as of this commit, which saves the loop a
-        round trip per iteration.
+        round trip per batch.
         """
         report = write.report
         usage = report.usage
@@ -171,7 +172,7 @@ class JobLifecycle:
                 update(Job)
                 .where(Job.id == job_id, Job.attempts == lease, Job.iterations == report.iteration)
                 .values(
-                    iterations=report.iteration + 1,
+                    iterations=report.iteration + len(report.selected),
                     node_count=write.node_count,
                     best_value=write.best_value,
                     search_time_s=write.search_time_s,
@@ -188,7 +189,7 @@ class JobLifecycle:
             )
             cancel_requested = result.scalar_one_or_none()
             if cancel_requested is None:
-                raise LeaseLost(f"job {job_id}: lease {lease} lost before iteration {report.iteration}")
+                raise LeaseLost(f"job {job_id}: lease {lease} lost before selection {report.iteration}")
             if report.new_nodes:
                 session.execute(insert(Node), [node_row(job_id, n) for n in report.new_nodes])
             _update_nodes(session, job_id, report.updated_nodes)

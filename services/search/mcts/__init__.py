@@ -2,7 +2,10 @@
 
 from services.search.mcts.budget import SearchProgress, StopReason, check_budget
 from services.search.mcts.config import MCTSConfig
+from services.search.mcts.expand import Expansion, apply, expand
 from services.search.mcts.interfaces import (
+    ModelOutage,
+    ModelRefused,
     Models,
     NodeState,
     PageCache,
@@ -14,25 +17,22 @@ from services.search.mcts.interfaces import (
     ScoreInput,
     Scorer,
 )
-from services.search.mcts.search import (
-    IterationReport,
-    SearchResult,
-    backpropagate,
-    expand,
-    record,
-    run_iteration,
-    search,
-    select,
-)
+from services.search.mcts.search import BatchReport, SearchResult, backpropagate, record, run_batch, search
+from services.search.mcts.select import InFlight, Pick, select, select_batch
 from services.search.mcts.tree import Node, TerminalReason, Tree, TreeError
 
 __all__ = [
-    "IterationReport",
+    "BatchReport",
+    "Expansion",
+    "InFlight",
     "MCTSConfig",
+    "ModelOutage",
+    "ModelRefused",
     "Models",
     "Node",
     "NodeState",
     "PageCache",
+    "Pick",
     "Prediction",
     "Predictor",
     "Proposal",
@@ -46,11 +46,13 @@ __all__ = [
     "TerminalReason",
     "Tree",
     "TreeError",
+    "apply",
     "backpropagate",
     "check_budget",
     "expand",
     "record",
-    "run_iteration",
+    "run_batch",
     "search",
     "select",
+    "select_batch",
 ]

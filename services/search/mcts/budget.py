@@ -1,7 +1,7 @@
 """When a search ends: budgets, goals, an exhausted tree, a cancel request.
 
-Budgets are checked between iterations (an iteration is the unit the store commits), so a
-search may overshoot the token or wall-time budget by at most one iteration's worth.
+Budgets are checked between batches (a batch is the unit the store commits), so a search may
+overshoot the token or wall-time budget by at most one batch's worth.
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ class StopReason(StrEnum):
 class SearchProgress:
     """Running totals of one search; the runner keeps them in the job row across resumes."""
 
-    iterations: int = 0
+    iterations: int = 0  # selections so far (a batch of W leaves makes W)
     nodes: int = 1
     usage: Usage = field(default_factory=Usage)
     elapsed_s: float = 0.0
@@ -37,7 +37,6 @@ class SearchProgress:
     best_value: float = 0.0
     cache_hits: int = 0
     cache_misses: int = 0
-    tree_stop: StopReason | None = None  # EXHAUSTED or MAX_DEPTH once selection found nothing
 
     @property
     def total_tokens(self) -> int:
@@ -46,8 +45,6 @@ class SearchProgress:
 
 def check_budget(progress: SearchProgress, config: MCTSConfig) -> StopReason | None:
     """The reason to stop now, or None. Order decides when several hold at once."""
-    if progress.tree_stop is not None:
-        return progress.tree_stop
     if config.stop_at_goal and progress.goals > 0:
         return StopReason.GOAL
     if progress.iterations >= config.iterations:

@@ -17,6 +17,7 @@ class MCTSConfig:
     seed: int
     exploration: float
     value_threshold: float
+    parallel: int  # W: leaves in flight per tree
 
     @classmethod
     def of(cls, spec: JobSpec) -> MCTSConfig:

@@ -1,8 +1,19 @@
-"""The three model interfaces WebMCTS searches through, and the values that cross them.
+"""The three model interfaces WebMCTS searches through, the values that cross them, and how they fail.
 
 The search never knows whether a proposer is an HTTP client, an in-process role or a script: it
 only sees these protocols. Each call covers one whole expansion (all candidates, all children), so
 an adapter can send a single batch request per role per expansion.
+
+The failure contract has two levels:
+
+- **The service is not there** (``ModelOutage``: a refused connection, a 503, a timeout after the
+  client's own retries) or **refuses the worker** (``ModelRefused``: a wrong token). Nothing was
+  learned about the node; every method raises these, and the search raises them on, leaving the
+  tree as it was before the batch (it applies a batch only after all its model calls returned).
+- **The model failed on one item** (a page it could not predict, a score it would not give, a
+  policy error): a value. ``predict`` and ``score`` return the item's exception in its slot; a
+  proposer that raises anything else marks its node "policy failed". The search records these on
+  the nodes they concern and goes on.
 """
 
 from __future__ import annotations
@@ -11,6 +22,24 @@ from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
 from common.schemas import Candidate, HistoryStep, Usage
+
+
+class ModelOutage(Exception):
+    """A model service was unavailable; the work that needed it must wait and run again."""
+
+    def __init__(self, role: str, detail: str) -> None:
+        super().__init__(f"the {role.replace('_', ' ')} service was unavailable: {detail}")
+        self.role = role
+        self.detail = detail
+
+
+class ModelRefused(Exception):
+    """A model service refused the caller (its token): every further call would be refused too."""
+
+    def __init__(self, role: str, detail: str) -> None:
+        super().__init__(f"the {role.replace('_', ' ')} service refused the call: {detail}")
+        self.role = role
+        self.detail = detail
 
 
 @dataclass
