@@ -46,8 +46,8 @@ from common.settings import (
 )
 from example_site import Site, load_site
 from services.app import app_from_settings
-from services.search.jobs import JobService
 from services.search.environment import RunnerEnvironment, job_environment, memory_page_cache
+from services.search.jobs import JobService
 from services.search.runner import run_job
 from services.search.schemas import JobCreate
 

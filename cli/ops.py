@@ -52,7 +52,9 @@ def worker(
     ),
 ) -> None:
     """Start a Celery worker that runs search jobs (scale out by starting more)."""
-    from services.search.worker import app, settings
+    from services.search.celery_app import app
+
+    settings = Settings()
 
     # Two workers with one node name on one host cannot both hold its exclusive control queue
     # (the second dies with RESOURCE_LOCKED), so the default name carries the process id.

@@ -83,9 +83,7 @@ def create_app(role: str, obj: Any, settings: ServiceSettings) -> FastAPI:
         _add_verb(app, verb, getattr(obj, verb.name), settings, metrics)
     # Added in reverse order of execution: metrics sees everything, including 413s.
     app.add_middleware(BodySizeLimitMiddleware, max_bytes=settings.max_request_bytes)
-    app.add_middleware(
-        MetricsMiddleware, metrics=metrics, paths=lambda: {getattr(r, "path", "") for r in app.router.routes}
-    )
+    app.add_middleware(MetricsMiddleware, metrics=metrics, paths=lambda: set(app.openapi()["paths"]))
     return app
 
 

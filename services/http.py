@@ -115,8 +115,10 @@ class ServiceMetrics:
 class MetricsMiddleware:
     """Counts every answer, including those given before routing (401, 413, 404).
 
-    The endpoint label is the request path when it is one of the app's routes and ``other``
-    otherwise, so a scanner probing random paths cannot blow up the label set.
+    The endpoint label is the matched route's path template (``/v1/jobs/{job_id}``); an answer
+    given before routing (a 413) is labelled with its path when that is one of ``paths()`` (the
+    app's documented paths), else ``other``, so a scanner probing random paths cannot blow up the
+    label set.
     """
 
     def __init__(self, app: ASGIApp, metrics: ServiceMetrics, paths: Callable[[], set[str]]) -> None:
@@ -140,8 +142,9 @@ class MetricsMiddleware:
         try:
             await self.app(scope, receive, send_and_record)
         finally:
-            path = scope["path"]
-            endpoint = path if path in self.paths() else "other"
+            endpoint = getattr(scope.get("route"), "path", None)  # set by the router on a match
+            if endpoint is None:
+                endpoint = scope["path"] if scope["path"] in self.paths() else "other"
             self.metrics.observe_request(endpoint, status, time.perf_counter() - started)
 
 
@@ -202,20 +205,25 @@ class BodySizeLimitMiddleware:
 # --- auth -----------------------------------------------------------------------------------------
 
 
+def check_bearer(token: str | None, credentials: HTTPAuthorizationCredentials | None) -> None:
+    """Refuse a request without ``Authorization: Bearer <token>`` when a token is configured."""
+    if token is None:
+        return
+    challenge = {"WWW-Authenticate": "Bearer"}
+    if credentials is None:
+        raise ApiError(
+            401, "missing bearer token: send 'Authorization: Bearer <token>'", "unauthorized", challenge
+        )
+    if not secrets.compare_digest(credentials.credentials.encode(), token.encode()):
+        raise ApiError(401, "invalid bearer token", "unauthorized", challenge)
+
+
 def bearer_auth(token: str | None) -> Callable[..., Awaitable[None]]:
     """A dependency that requires ``Authorization: Bearer <token>`` when a token is configured."""
     scheme = HTTPBearer(auto_error=False, description="the service's WEBSYNTH_<ROLE>__AUTH_TOKEN")
 
     async def check(credentials: HTTPAuthorizationCredentials | None = Depends(scheme)) -> None:
-        if token is None:
-            return
-        challenge = {"WWW-Authenticate": "Bearer"}
-        if credentials is None:
-            raise ApiError(
-                401, "missing bearer token: send 'Authorization: Bearer <token>'", "unauthorized", challenge
-            )
-        if not secrets.compare_digest(credentials.credentials.encode(), token.encode()):
-            raise ApiError(401, "invalid bearer token", "unauthorized", challenge)
+        check_bearer(token, credentials)
 
     return check
 

@@ -1,7 +1,7 @@
 """Engines and sessions for Postgres (production) and SQLite (the embedded demo).
 
 Engines are created per process and never shared across ``fork``: a prefork Celery child builds its
-own on first use (see ``services.search.worker``).
+own on first use (see ``services.search.environment``).
 """
 
 from __future__ import annotations

@@ -75,13 +75,13 @@ class ServerThread:
 
 
 class WorkerProcess:
-    """``celery -A services.search.worker worker`` on the test's queue."""
+    """``celery -A services.search.celery_app worker`` on the test's queue."""
 
     def __init__(self, env: dict[str, str], queue: str, log_path: Path) -> None:
         self.log_path = log_path
         self._log = open(log_path, "ab")  # noqa: SIM115 (closed in stop/kill)
         cmd = [
-            sys.executable, "-m", "celery", "-A", "services.search.worker", "worker",
+            sys.executable, "-m", "celery", "-A", "services.search.celery_app", "worker",
             "-Q", queue, "--pool", "solo", "-n", f"{uuid.uuid4().hex[:8]}@%h",
             "--without-gossip", "--without-mingle", "-l", "INFO",
         ]  # fmt: skip

@@ -16,8 +16,8 @@ from sqlalchemy import inspect
 
 from common.db import make_engine, session_factory, transaction
 from common.settings import Settings
+from services.search.celery_app import enqueue_job, make_celery
 from services.search.jobs import Job
-from services.search.worker import enqueue_job, make_celery
 from tests.search_service.harness import BROKER, ROOT
 
 CLI = [sys.executable, "-m", "cli.main"]

@@ -5,8 +5,8 @@ from __future__ import annotations
 from sqlalchemy import select
 
 from common.db import transaction
+from services.search.celery_app import enqueue_job, make_celery
 from services.search.jobs import Job, ModelCall, Node
-from services.search.worker import enqueue_job, make_celery
 from tests.search_service.scripted_site import OBJECTIVE, Script, Site
 
 TREE_FIELDS = (
