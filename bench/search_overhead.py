@@ -19,11 +19,8 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import socket
 import statistics
 import sys
-import threading
-import time
 import uuid
 from contextlib import ExitStack
 from pathlib import Path
@@ -31,7 +28,6 @@ from typing import Any
 
 import psycopg
 import redis
-import uvicorn
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -41,6 +37,7 @@ from common.settings import Settings
 from example_site import load_site
 from example_site import scripted as replies
 from services.app import create_app
+from services.local_server import LocalServer
 from services.policy.role import Policy
 from services.reward.role import Reward
 from services.search.environment import job_environment, process_sessions
@@ -69,21 +66,9 @@ class DelayedBackend:
 
 
 def serve(app: Any, stack: ExitStack) -> str:
-    sock = socket.socket()
-    sock.bind(("127.0.0.1", 0))
-    server = uvicorn.Server(uvicorn.Config(app, log_level="warning", lifespan="on"))
-    thread = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
-    thread.start()
-    while not server.started:
-        time.sleep(0.01)
-
-    def stop() -> None:
-        server.should_exit = True
-        thread.join(timeout=10)
-        sock.close()
-
-    stack.callback(stop)
-    return f"http://127.0.0.1:{sock.getsockname()[1]}"
+    server = LocalServer(app).start()
+    stack.callback(server.stop)
+    return server.url
 
 
 def model_services(delay_s: float, stack: ExitStack) -> dict[str, str]:

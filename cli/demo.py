@@ -18,9 +18,6 @@ import asyncio
 import enum
 import json
 import logging
-import socket
-import threading
-import time
 from collections.abc import Iterator
 from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
@@ -28,7 +25,6 @@ from pathlib import Path
 from typing import Any
 
 import typer
-import uvicorn
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -46,6 +42,7 @@ from common.settings import (
 )
 from example_site import Site, load_site
 from services.app import app_from_settings
+from services.local_server import LocalServer
 from services.search.environment import RunnerEnvironment, job_environment, memory_page_cache
 from services.search.jobs import JobService
 from services.search.runner import run_job
@@ -163,43 +160,6 @@ def describe_models(model: ModelChoice, settings: Settings) -> str:
 # --- local services ------------------------------------------------------------------------------
 
 
-class LocalServer:
-    """One model service: a real uvicorn server on a loopback port, in a thread of this process."""
-
-    def __init__(self, name: str, app: Any, port: int, option: str) -> None:
-        self.name = name
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        try:
-            self.sock.bind(("127.0.0.1", port))
-        except OSError as exc:
-            self.sock.close()
-            raise CliError(
-                f"port {port} on 127.0.0.1 is in use ({exc.strerror}): choose another with {option}, "
-                "or 0 for any free port",
-                EXIT_INPUT,
-            ) from exc
-        self.url = f"http://127.0.0.1:{self.sock.getsockname()[1]}"
-        self.server = uvicorn.Server(uvicorn.Config(app, log_level="warning", lifespan="on"))
-        self.thread = threading.Thread(
-            target=self.server.run, kwargs={"sockets": [self.sock]}, daemon=True, name=f"demo-{name}"
-        )
-
-    def start(self) -> LocalServer:
-        self.thread.start()
-        deadline = time.monotonic() + 60
-        while not self.server.started:
-            if not self.thread.is_alive() or time.monotonic() > deadline:
-                raise CliError(f"the {self.name} service did not start on {self.url}")
-            time.sleep(0.02)
-        return self
-
-    def stop(self) -> None:
-        self.server.should_exit = True
-        self.thread.join(timeout=10)
-        self.sock.close()
-
-
 def start_services(stack: ExitStack, settings: Settings, ports: Ports) -> dict[str, str]:
     """Start the three services; their URLs go into ``settings`` so the clients find them."""
     apps = {
@@ -213,9 +173,19 @@ def start_services(stack: ExitStack, settings: Settings, ports: Ports) -> dict[s
     }
     urls = {}
     for name, (app, port, option) in apps.items():
-        server = LocalServer(name, app, port, option)
+        try:
+            server = LocalServer(app, port, name=f"{name} service")
+        except OSError as exc:
+            raise CliError(
+                f"port {port} on 127.0.0.1 is in use ({exc.strerror}): choose another with {option}, "
+                "or 0 for any free port",
+                EXIT_INPUT,
+            ) from exc
         stack.callback(server.stop)
-        urls[name] = server.start().url
+        try:
+            urls[name] = server.start().url
+        except RuntimeError as exc:
+            raise CliError(str(exc)) from exc
     settings.policy.url, settings.world_model.url, settings.reward.url = (
         urls["policy"],
         urls["world model"],

@@ -13,10 +13,8 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
-import threading
 import time
 import uuid
 from contextlib import ExitStack
@@ -26,13 +24,13 @@ from typing import Any
 
 import httpx
 import redis
-import uvicorn
 from kombu import Connection
 
 from common.db import make_engine, session_factory
 from common.llm.scripted import ScriptedBackend
 from common.settings import Settings
 from services.app import create_app
+from services.local_server import LocalServer
 from services.policy.role import Policy
 from services.reward.role import Reward
 from services.search.api import create_app as search_app
@@ -46,32 +44,6 @@ REDIS = os.environ.get("WEBSYNTH_TEST_REDIS", "redis://127.0.0.1:6379/0")
 API_TOKEN = "search-secret"
 MODEL_TOKEN = "model-secret"
 FINISHED = {"succeeded", "failed", "cancelled"}
-
-
-class ServerThread:
-    """A uvicorn server on a free port, in a thread of this process."""
-
-    def __init__(self, app: Any) -> None:
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        self.sock.bind(("127.0.0.1", 0))
-        self.url = f"http://127.0.0.1:{self.sock.getsockname()[1]}"
-        self.server = uvicorn.Server(uvicorn.Config(app, log_level="warning", lifespan="on"))
-        self.thread = threading.Thread(target=self.server.run, kwargs={"sockets": [self.sock]}, daemon=True)
-
-    def start(self) -> ServerThread:
-        self.thread.start()
-        deadline = time.monotonic() + 15
-        while not self.server.started:
-            if time.monotonic() > deadline or not self.thread.is_alive():
-                raise RuntimeError(f"server at {self.url} did not start")
-            time.sleep(0.02)
-        return self
-
-    def stop(self) -> None:
-        self.server.should_exit = True
-        self.thread.join(timeout=10)
-        self.sock.close()
 
 
 class WorkerProcess:
@@ -199,7 +171,7 @@ def model_services(script: Script, stack: ExitStack) -> dict[str, str]:
     }
     urls = {}
     for role, app in apps.items():
-        server = ServerThread(app).start()
+        server = LocalServer(app).start()
         stack.callback(server.stop)
         urls[role] = server.url
     return urls
@@ -213,7 +185,7 @@ def build_stack(script: Script, tmp: Path, exit_stack: ExitStack, **search: Any)
     exit_stack.callback(_delete_queue, queue)
     exit_stack.callback(_delete_keys, namespace)
     settings = stack_settings(db_url, queue, namespace, model_services(script, exit_stack), **search)
-    api_server = ServerThread(search_app(settings)).start()
+    api_server = LocalServer(search_app(settings)).start()
     exit_stack.callback(api_server.stop)
     api = httpx.Client(base_url=api_server.url, headers={"Authorization": f"Bearer {API_TOKEN}"}, timeout=30)
     exit_stack.callback(api.close)

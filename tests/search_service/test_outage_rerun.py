@@ -14,12 +14,13 @@ from common.db.migrate import upgrade
 from common.llm.scripted import ScriptedBackend
 from common.settings import Settings
 from services.app import create_app
+from services.local_server import LocalServer
 from services.policy.role import Policy
 from services.search.environment import job_environment, memory_page_cache
 from services.search.jobs import JobService
 from services.search.runner import run_job
 from services.search.schemas import JobCreate
-from tests.search_service.harness import MODEL_TOKEN, ServerThread, model_services
+from tests.search_service.harness import MODEL_TOKEN, model_services
 from tests.search_service.scripted_site import OBJECTIVE, Script, Site
 
 
@@ -53,7 +54,7 @@ def _run(tmp: Path, site: Site, down: range) -> tuple[dict, list[tuple], int]:
         policy_settings = Settings(_env_file=None).policy.model_copy(update={"auth_token": MODEL_TOKEN})
         policy = Policy(ScriptedBackend(Script(site).policy), policy_settings)
         flaky = FakeRestartingService(create_app("policy", policy, policy_settings), down)
-        server = ServerThread(flaky).start()
+        server = LocalServer(flaky).start()
         stack.callback(server.stop)
         settings = Settings(
             _env_file=None,

@@ -18,12 +18,13 @@ from common.db.migrate import upgrade
 from common.llm.scripted import ScriptedBackend
 from common.settings import Settings
 from services.app import create_app
+from services.local_server import LocalServer
 from services.search.environment import job_environment, memory_page_cache
 from services.search.jobs import JobService
 from services.search.runner import run_job
 from services.search.schemas import JobCreate
 from services.world_model.role import WorldModel
-from tests.search_service.harness import MODEL_TOKEN, ServerThread, model_services
+from tests.search_service.harness import MODEL_TOKEN, model_services
 from tests.search_service.scripted_site import OBJECTIVE, Script, Site
 
 
@@ -76,7 +77,7 @@ def test_a_world_model_that_comes_back_during_the_wait_is_waited_for(tmp_path: P
         world_settings.llm.max_tokens = 100_000
         role = WorldModel(ScriptedBackend(Script(site).world_model), world_settings)
         # bound but not listening: connections are refused until the "restart" finishes
-        late = ServerThread(create_app("world_model", role, world_settings))
+        late = LocalServer(create_app("world_model", role, world_settings))
         stack.callback(late.stop)
         timer = threading.Timer(4.0, late.start)  # past the client's own retries (~1.5 s)
         timer.start()
