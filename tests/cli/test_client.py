@@ -1,7 +1,11 @@
-"""The client commands against a real search API, and every mistake a new user makes with them."""
+"""The client commands against a real search API, and every mistake a new user makes with them: short
+job ids, empty filtered exports, task files without start pages, jobs that never left their start
+page.
+"""
 
 from __future__ import annotations
 
+import asyncio
 import json
 import os
 import subprocess
@@ -11,10 +15,21 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from cli.client import choose_best
+from cli.client import CliError, _report_finished, choose_best, resolve_job_id, stuck_reason
 from cli.main import app
 from common.actions import extract_action
-from example_site import load_site
+from common.db import make_engine, session_factory
+from common.db.migrate import upgrade
+from common.llm.scripted import ScriptedBackend
+from common.settings import Settings
+from example_site import load_site, scripted
+from services.policy.role import Policy
+from services.reward.role import Reward
+from services.search.environment import local_environment
+from services.search.jobs import JobService
+from services.search.runner import run_job
+from services.search.schemas import JobCreate
+from services.world_model.role import WorldModel
 from tests.cli.conftest import Api, free_port
 
 SITE = load_site()
@@ -247,3 +262,142 @@ def test_cancel_stops_a_running_job(search_api: Api) -> None:
     assert code == 0 and f"{job_id} cancelled" in text
     code, text = websynth("cancel", job_id, *auth)
     assert code == 1 and "already finished" in text
+
+
+
+
+
+
+
+
+def test_webarena_configs_without_pages_get_one_grouped_reason_and_what_to_do(fixtures_dir: Path) -> None:
+    lite = fixtures_dir / "webarena/test_webarena_lite.raw.json"
+    count = len(json.loads(lite.read_text()))
+    code, text = websynth("submit", str(lite), "--api", f"http://127.0.0.1:{free_port()}")
+    assert code == 2
+    assert f"task file {lite} has no usable task config: all {count} configs: no start page" in text
+    assert text.count("no start page") == 1
+    assert "'state'" in text and "initial_states.jsonl" in text and "--start-page FILE" in text
+
+
+def test_different_reasons_are_listed_each_with_its_configs(tmp_path: Path) -> None:
+    path = tmp_path / "tasks.json"
+    configs = [1, {"intent": "a", "start_url": "http://x.test/"}, {"intent": "b", "start_url": "http://x.test/"}]
+    path.write_text(json.dumps(configs))
+    code, text = websynth("submit", str(path), "--api", f"http://127.0.0.1:{free_port()}")
+    assert code == 2
+    assert "config 0: a task config must be a JSON object, got int" in text
+    assert "configs 1, 2: no start page" in text
+
+
+def _no_action(messages: object, *, n: int, seed: int | None, temperature: float) -> list[str]:
+    return ["I am not sure what to do here."] * n
+
+
+def test_the_reason_the_root_was_not_expanded_is_what_show_prints(tmp_path: Path) -> None:
+    url = f"sqlite:///{tmp_path / 'jobs.db'}"
+    upgrade(url)
+    sessions = session_factory(make_engine(url))
+    settings = Settings(_env_file=None, database_url=url)
+    env = local_environment(
+        settings,
+        sessions,
+        policy=Policy(ScriptedBackend(_no_action), settings.policy),
+        world_model=WorldModel(ScriptedBackend(scripted.world_model), settings.world_model),
+        reward=Reward(ScriptedBackend(scripted.reward), settings.reward),
+    )
+    service = JobService(sessions, settings, enqueue=lambda _job_id: None)
+    site = load_site()
+    config = site.task_config()
+    job = service.submit(JobCreate(objective=config["intent"], start_url=config["start_url"],
+                                   observation=config["state"], iterations=3))  # fmt: skip
+    asyncio.run(run_job(job.id, env))
+
+    tree = service.tree(job.id).model_dump(mode="json")
+    assert len(tree["nodes"]) == 1
+    why = stuck_reason(tree)
+    assert why is not None and why.startswith("no valid candidates")
+    assert "malformed" in why, why
+
+
+def test_a_tree_whose_root_was_expanded_has_no_stuck_reason() -> None:
+    nodes = [
+        {"id": 0, "parent_id": None, "unexpandable_reason": None},
+        {"id": 1, "parent_id": 0, "unexpandable_reason": None},
+    ]
+    assert stuck_reason({"nodes": nodes}) is None
+    assert stuck_reason({"nodes": []}) is None
+
+
+def test_follow_flags_a_success_that_never_left_the_start_page(capsys: pytest.CaptureFixture[str]) -> None:
+    stuck = {"id": "a" * 36, "status": "succeeded", "stop_reason": "exhausted", "error": None, "nodes": 1}
+    fine = {"id": "b" * 36, "status": "succeeded", "stop_reason": "iterations", "error": None, "nodes": 40}
+    _report_finished([stuck, fine])
+    lines = " ".join(capsys.readouterr().out.split())
+    assert f"job {'a' * 36}: succeeded (exhausted) but the search did not get past the start page" in lines
+    assert "`websynth show JOB` says why" in lines
+    assert lines.endswith(f"job {'b' * 36}: succeeded (iterations)")  # nothing added to a real search
+
+
+def test_the_short_job_id_progress_prints_is_accepted(search_api: Api) -> None:
+    auth = ["--api", search_api.url, "--token", search_api.token]
+    code, text = websynth("submit", "--example", "--iterations", "2", "--follow", "--interval", "0.1", *auth)
+    assert code == 0, text
+    job_id = text.split("submitted job ", 1)[1].split()[0]
+    assert f"job {job_id[:8]}" in text  # what the progress bar printed
+    code, text = websynth("show", job_id[:8], *auth)
+    assert code == 0, text
+    assert f"job {job_id}" in text and "best" in text
+    code, text = websynth("status", job_id[:8], *auth)
+    assert code == 0 and text.startswith(job_id)
+    code, text = websynth("status", "ffffffff-nope", *auth)
+    assert (
+        code == 1
+        and "no job with id 'ffffffff-nope'" in text
+        and "nor does any job's id start with it" in text
+    )
+
+
+class FakeJobList:
+    """The list endpoint over a fixed set of ids, two per page, as the API pages them."""
+
+    def __init__(self, ids: list[str]) -> None:
+        self.ids, self.pages_read = ids, 0
+
+    def json(self, method: str, path: str, what: str, params: dict) -> dict:
+        assert (method, path) == ("GET", "/v1/jobs")
+        self.pages_read += 1
+        start = params["offset"]
+        end = start + 2
+        return {
+            "items": [{"id": i} for i in self.ids[start:end]],
+            "next_offset": end if end < len(self.ids) else None,
+        }
+
+
+def test_a_job_id_prefix_resolves_through_every_page_and_an_ambiguous_one_names_the_matches() -> None:
+    ids = ["a1b2c3d4-0000", "a1b2ffff-0000", "b0000000-0000", "c0000000-0000", "a1b2c3d4-1111"]
+    jobs = FakeJobList(ids)
+    assert resolve_job_id(jobs, "b0000") == "b0000000-0000"
+    assert jobs.pages_read == 3
+    assert resolve_job_id(FakeJobList(ids), "zz") == "zz"  # no match: the API's 404 says so
+    with pytest.raises(CliError, match="a1b2c3d4 is the start of 2 job ids") as ambiguous:
+        resolve_job_id(FakeJobList(ids), "a1b2c3d4")
+    assert "a1b2c3d4-0000, a1b2c3d4-1111" in str(ambiguous.value) and ambiguous.value.code == 2
+    full = "12345678-1234-1234-1234-123456789012"
+    assert resolve_job_id(FakeJobList([]), full) == full  # a whole id is not looked up
+
+
+def test_an_empty_export_names_the_filters_it_applied(search_api: Api, tmp_path: Path) -> None:
+    auth = ["--api", search_api.url, "--token", search_api.token]
+    out = tmp_path / "sft.jsonl"
+    code, text = websynth("export", "-o", str(out), *auth)
+    assert code == 0 and "no samples: the jobs have no trajectories (yet)" in text
+    code, text = websynth("export", "-o", str(out), "--kind", "valuable", "--min-value", "0.5", *auth)
+    assert code == 0 and "no samples: no trajectory passes --kind valuable --min-value 0.5" in text
+    assert out.read_text() == ""
+
+
+def test_a_min_value_outside_0_to_1_is_refused(tmp_path: Path) -> None:
+    code, text = websynth("export", "-o", str(tmp_path / "sft.jsonl"), "--min-value", "2")
+    assert code == 2 and "--min-value" in text and "less than or equal to 1" in text

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import re
 from collections import Counter
 
 import pytest
@@ -32,9 +33,11 @@ from .invariants import check_tree
 from .site import (
     GOAL_PATH,
     OBJECTIVE,
+    Edge,
     ScriptedPredictor,
     ScriptedProposer,
     ScriptedScorer,
+    Site,
     mcts_config,
     page_cache,
     scripted_models,
@@ -494,3 +497,22 @@ def test_an_in_place_change_on_the_same_url_is_not_replaced_by_the_cached_page()
     # the navigation to /list went through the cache; the tab click on /list did not
     assert (first.cache_misses, second.cache_hits, second.cache_misses) == (1, 0, 0)
     assert reviews.observation == site.reviews_page != listing.observation
+
+
+def test_a_go_back_to_the_start_url_gets_the_real_start_page(site):
+    imagined = re.sub(r"\[(\d+)\]", lambda m: f"[{int(m.group(1)) + 500}]", site.root.observation)
+    edges = dict(site.edges)
+    edges["product"] = [*site.edges["product"], Edge("go_back", "dashboard", "Back to the start.", imagined)]
+    here = Site(site.pages, edges)
+    result = asyncio.run(
+        search(
+            Tree.new(OBJECTIVE, here.root.observation, here.root.url),
+            scripted_models(here),
+            mcts_config(iterations=6, seed=0),
+            page_cache(),
+        )
+    )
+    backs = [n for n in result.tree if n.action == "go_back"]
+    assert backs, "the search never expanded the product page"
+    assert all(n.url == here.root.url and n.observation == here.root.observation for n in backs)
+    assert sum(r.cache_hits for r in result.reports) >= len(backs)

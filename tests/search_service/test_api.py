@@ -1,8 +1,7 @@
 """The REST API's contract: auth, validation with reasons, bulk WebArena configs, listing, 404/409.
 
 The app runs over a fresh Postgres database and sends jobs to a real RabbitMQ queue (no worker
-here: the queue's depth shows what was sent).
-"""
+here: the queue's depth shows what was sent)."""
 
 from __future__ import annotations
 
@@ -212,3 +211,14 @@ def test_the_body_limit_is_the_search_setting(pg_url: str, queue: str, site: Sit
         assert refused.status_code == 413 and "2000 bytes" in refused.json()["detail"]
         assert small.get("/v1/jobs").json()["total"] == 0
     assert queued_messages(queue) == 0
+
+
+def test_a_down_broker_is_named_without_its_password_with_the_setting(pg_url: str, site: Site) -> None:
+    settings = Settings(_env_file=None, database_url=pg_url, broker_url="amqp://guest:s3cret@127.0.0.1:1//")
+    with TestClient(create_app(settings)) as client:
+        answer = client.post("/v1/jobs", json=job_body(site))
+    assert answer.status_code == 503
+    detail = answer.json()["detail"]
+    assert "the broker at amqp://guest:**@127.0.0.1:1// did not take them" in detail
+    assert "s3cret" not in detail
+    assert "WEBSYNTH_BROKER_URL" in detail and "submit again" in detail

@@ -1,4 +1,4 @@
-"""Review: after pruning, every moved action must name an element of the page its sample shows.
+"""After pruning, every moved action must name an element of the page its sample shows.
 
 A world model numbers each predicted page afresh, so two redundant siblings (near-equal search
 queries, their pages alike but for the ids) carry children whose ids belong to their own page.

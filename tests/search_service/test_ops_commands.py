@@ -1,21 +1,27 @@
-"""The ops commands as a user runs them: ``websynth db upgrade``, ``serve search``, ``worker``."""
+"""The ops commands as a user runs them: ``websynth db upgrade``, ``serve search``, ``worker`` (two on
+one host), and what they say when the database or broker is not there.
+"""
 
 from __future__ import annotations
 
 import os
+import re
 import signal
 import socket
 import subprocess
 import sys
 import time
 import uuid
+from pathlib import Path
 
 import httpx
+from fastapi.testclient import TestClient
 from kombu import Connection
 from sqlalchemy import inspect
 
 from common.db import make_engine, session_factory, transaction
 from common.settings import Settings
+from services.search.api import create_app
 from services.search.celery_app import enqueue_job, make_celery
 from services.search.jobs import Job
 from tests.search_service.harness import BROKER, ROOT
@@ -112,3 +118,84 @@ def test_worker_command_consumes_the_queue_and_records_a_broken_job_as_failed(pg
         proc.wait(timeout=20)
         with Connection(BROKER) as conn:
             conn.default_channel.queue_delete(queue)
+
+
+READY = re.compile(r"(\S+@\S+) ready\.")
+
+
+def _wait_ready(proc: subprocess.Popen[bytes], log: Path, deadline: float) -> str:
+    while True:
+        found = READY.search(log.read_text(errors="replace"))
+        if found:
+            return found.group(1)
+        assert proc.poll() is None, f"worker exited with {proc.returncode}:\n{log.read_text()[-3000:]}"
+        assert time.monotonic() < deadline, log.read_text()[-3000:]
+        time.sleep(0.2)
+
+
+def test_two_workers_on_one_host_get_distinct_names_and_both_stay_up(tmp_path: Path) -> None:
+    queue = f"websynth.test.{uuid.uuid4().hex[:10]}"
+    env = env_for(f"sqlite:///{tmp_path / 'jobs.db'}", WEBSYNTH_SEARCH__QUEUE=queue)
+    procs, logs = [], []
+    try:
+        for i in range(2):
+            log = tmp_path / f"worker{i}.log"
+            logs.append(log)
+            with log.open("wb") as out:
+                procs.append(subprocess.Popen([*CLI, "worker", "--pool", "solo"], cwd=ROOT, env=env,
+                                              stdout=out, stderr=subprocess.STDOUT))  # fmt: skip
+        deadline = time.monotonic() + 60
+        names = [_wait_ready(p, log, deadline) for p, log in zip(procs, logs, strict=True)]
+        time.sleep(1.0)  # the second worker's control queue is declared around "ready"
+        assert all(p.poll() is None for p in procs), [log.read_text()[-2000:] for log in logs]
+        assert len(set(names)) == 2 and all(n.startswith("search-") for n in names)
+        assert not any("RESOURCE_LOCKED" in log.read_text() for log in logs)
+    finally:
+        for p in procs:
+            p.send_signal(signal.SIGQUIT)
+        for p in procs:
+            p.wait(timeout=20)
+        with Connection(BROKER) as conn:
+            conn.default_channel.queue_delete(queue)
+
+
+ADMIN = "postgresql+psycopg://postgres@127.0.0.1:5432"
+PAGE = "Tab 0 (current): X\n\n[1] RootWebArea 'X' focused: True\n\t[2] link 'Home'"
+
+
+def _missing_db_url() -> str:
+    return f"{ADMIN}/websynth_test_absent_{uuid.uuid4().hex[:10]}"
+
+
+def test_db_upgrade_of_a_missing_database_names_it_and_what_to_do() -> None:
+    url = _missing_db_url()
+    done = subprocess.run([*CLI, "db", "upgrade", "--url", url], cwd=ROOT, env=env_for(url),
+                          capture_output=True, text=True, timeout=60, check=False)  # fmt: skip
+    assert done.returncode == 2
+    assert "Traceback" not in done.stderr
+    name = url.rsplit("/", 1)[1]
+    assert f"cannot use the database {url}" in done.stderr
+    assert f'database "{name}" does not exist' in done.stderr
+    assert "createdb" in done.stderr
+
+
+def _api(url: str) -> TestClient:
+    return TestClient(create_app(Settings(_env_file=None, database_url=url, search={"queue": "unused"})))
+
+
+def test_the_api_over_a_missing_database_answers_503_with_the_reason() -> None:
+    url = _missing_db_url()
+    with _api(url) as client:
+        listed = client.get("/v1/jobs")
+        submitted = client.post("/v1/jobs", json={"objective": "o", "observation": PAGE, "start_url": "http://x/"})
+    for answer in (listed, submitted):
+        assert answer.status_code == 503, answer.text
+        assert answer.json()["kind"] == "unavailable"
+        assert f"cannot use the database {url}" in answer.json()["detail"]
+
+
+def test_the_api_over_an_unmigrated_database_says_to_run_db_upgrade(empty_pg_url: str) -> None:
+    with _api(empty_pg_url) as client:
+        answer = client.get("/v1/jobs/some-id")
+    assert answer.status_code == 503, answer.text
+    assert "has no WebSynthesis tables: run `websynth db upgrade`" in answer.json()["detail"]

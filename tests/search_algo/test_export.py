@@ -1,4 +1,4 @@
-"""Review: a step that several trajectories of one tree share is one SFT sample, not several.
+"""A step that several trajectories of one tree share is one SFT sample, not several.
 
 Two valuable targets below one node give two trajectories whose first steps are the same chat;
 a failed sibling beside two valuable children gives the same go_back turn twice. Both the pure

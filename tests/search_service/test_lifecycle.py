@@ -1,22 +1,12 @@
-"""The tree store's guarantees (lease fencing, one transaction per iteration, poison jobs) and the
-runner without Celery (the embedded path: SQLite, in-process roles, in-memory cache)."""
+"""The job lifecycle's guarantees: lease fencing, one transaction per batch, poison jobs."""
 
 from __future__ import annotations
-
-import asyncio
-from pathlib import Path
 
 import pytest
 from sqlalchemy import select
 
-from common.db import make_engine, session_factory, transaction
-from common.db.migrate import upgrade
-from common.llm.scripted import ScriptedBackend
+from common.db import transaction
 from common.schemas import Usage
-from common.settings import Settings
-from services.policy.role import Policy
-from services.reward.role import Reward
-from services.search.environment import local_environment
 from services.search.jobs import (
     BatchWrite,
     CallRecord,
@@ -25,16 +15,12 @@ from services.search.jobs import (
     Job,
     JobLifecycle,
     JobQueries,
-    JobService,
     LeaseLost,
     ModelCall,
     Node,
 )
 from services.search.mcts import BatchReport
-from services.search.runner import run_job
-from services.search.schemas import JobCreate
-from services.world_model.role import WorldModel
-from tests.search_service.scripted_site import OBJECTIVE, Script, Site
+from tests.search_service.scripted_site import OBJECTIVE, Site
 
 
 def new_job(sessions, site: Site) -> str:
@@ -120,34 +106,3 @@ def test_a_job_that_keeps_killing_its_worker_is_failed_after_max_attempts(sessio
     with sessions() as s:
         job = s.get(Job, job_id)
     assert job.status == "failed" and "gave up after 3 deliveries" in job.error
-
-
-def test_runner_without_celery_on_sqlite_with_in_process_roles(tmp_path: Path, site: Site) -> None:
-    """The embedded path: the same runner over SQLite, the roles in process and the memory cache."""
-    url = f"sqlite:///{tmp_path / 'demo.db'}"
-    upgrade(url)
-    sessions = session_factory(make_engine(url))
-    settings = Settings(database_url=url)
-    settings.world_model.llm.max_tokens = 100_000
-    script = Script(site)
-    env = local_environment(
-        settings, sessions,
-        policy=Policy(ScriptedBackend(script.policy), settings.policy),
-        world_model=WorldModel(ScriptedBackend(script.world_model), settings.world_model),
-        reward=Reward(ScriptedBackend(script.reward), settings.reward),
-    )  # fmt: skip
-    service = JobService(sessions, settings, enqueue=lambda _job_id: None)
-    job = service.submit(
-        JobCreate(
-            objective=OBJECTIVE, start_url=site.root_url, observation=site.root_page, iterations=6, seed=2
-        )
-    )
-    result = asyncio.run(run_job(job.id, env))
-    assert (result.status, result.stop_reason, result.iterations_run) == ("succeeded", "iterations", 6)
-    detail = service.get(job.id)
-    assert detail.progress.nodes == len(service.tree(job.id).nodes) == result.new_nodes + 1
-    assert detail.cost.by_role["policy"].calls == 6
-    assert detail.progress.trajectories == len(service.trajectories(job.id).items) > 0
-    again = asyncio.run(run_job(job.id, env))  # a duplicate delivery of a finished job does nothing
-    assert again.status == "succeeded" and again.iterations_run == 0
-    assert service.get(job.id).attempts == 1

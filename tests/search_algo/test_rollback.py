@@ -1,4 +1,4 @@
-"""Review: a rollback's go_back at S must land on P, as WebArena's browser-history go_back does.
+"""A rollback's go_back at S must land on P, as WebArena's browser-history go_back does.
 
 A failed sibling that changed P's page in place (scroll, text typed without Enter, a menu opened
 on the same URL), went back itself, or switched tabs leaves no history entry for P: going back

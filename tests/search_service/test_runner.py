@@ -1,0 +1,234 @@
+"""The runner (run_job) against model services that are down, come back, restart mid-job or refuse its
+token: the job waits, reruns the batch with the tree untouched, or fails naming what to fix.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+import threading
+from contextlib import ExitStack
+from pathlib import Path
+
+import pytest
+from starlette.types import ASGIApp, Receive, Scope, Send
+
+from common.db import make_engine, session_factory
+from common.db.migrate import upgrade
+from common.llm.scripted import ScriptedBackend
+from common.settings import Settings
+from services.app import create_app
+from services.local_server import LocalServer
+from services.policy.role import Policy
+from services.reward.role import Reward
+from services.search.environment import job_environment, local_environment, memory_page_cache
+from services.search.jobs import JobService
+from services.search.runner import run_job
+from services.search.schemas import JobCreate
+from services.world_model.role import WorldModel
+from tests.search_service.harness import MODEL_TOKEN, model_services
+from tests.search_service.scripted_site import OBJECTIVE, Script, Site
+
+
+class FakeRestartingService:
+    """Answers 503 to the propose calls numbered in ``down`` (1-based), as a restarting server does."""
+
+    def __init__(self, app: ASGIApp, down: range) -> None:
+        self.app, self.down, self.calls = app, down, 0
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] == "http" and scope["path"].startswith("/v1/propose"):
+            self.calls += 1
+            if self.calls in self.down:
+                body = b'{"detail": "restarting", "kind": "unavailable"}'
+                headers = [
+                    (b"content-type", b"application/json"),
+                    (b"content-length", str(len(body)).encode()),
+                ]
+                await send({"type": "http.response.start", "status": 503, "headers": headers})
+                await send({"type": "http.response.body", "body": body})
+                return
+        await self.app(scope, receive, send)
+
+
+def _run(tmp: Path, site: Site, down: range) -> tuple[dict, list[tuple], int]:
+    url = f"sqlite:///{tmp / 'jobs.db'}"
+    upgrade(url)
+    sessions = session_factory(make_engine(url))
+    with ExitStack() as stack:
+        urls = model_services(Script(site), stack)
+        policy_settings = Settings(_env_file=None).policy.model_copy(update={"auth_token": MODEL_TOKEN})
+        policy = Policy(ScriptedBackend(Script(site).policy), policy_settings)
+        flaky = FakeRestartingService(create_app("policy", policy, policy_settings), down)
+        server = LocalServer(flaky).start()
+        stack.callback(server.stop)
+        settings = Settings(
+            _env_file=None,
+            database_url=url,
+            policy={"url": server.url, "auth_token": MODEL_TOKEN},
+            world_model={"url": urls["world_model"], "auth_token": MODEL_TOKEN},
+            reward={"url": urls["reward"], "auth_token": MODEL_TOKEN},
+            search={"outage_backoff_s": 0.05, "outage_retries": 3},
+        )
+        service = JobService(sessions, settings, enqueue=lambda _job_id: None)
+        job = service.submit(
+            JobCreate(
+                objective=OBJECTIVE, start_url=site.root_url, observation=site.root_page, iterations=6, seed=4
+            )
+        )
+        asyncio.run(run_job(job.id, job_environment(settings, sessions, open_cache=memory_page_cache)))
+        nodes = [
+            (n.id, n.parent_id, n.action, n.url, n.value, n.visits, n.terminal_reason, n.unexpandable_reason)
+            for n in service.tree(job.id).nodes
+        ]
+    return service.get(job.id).model_dump(), nodes, flaky.calls
+
+
+def test_an_unavailable_policy_mid_job_reruns_the_iteration_and_gives_the_same_tree(
+    tmp_path: Path, site: Site
+):
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    clean, clean_nodes, clean_calls = _run(tmp_path / "a", site, range(0))
+    # the 3rd iteration's propose call fails with all of the client's own retries (3 requests)
+    flaky, flaky_nodes, flaky_calls = _run(tmp_path / "b", site, range(3, 6))
+    assert clean["status"] == flaky["status"] == "succeeded"
+    assert flaky_nodes == clean_nodes  # no node closed as unexpandable by the outage
+    assert all(node[-1] is None for node in flaky_nodes) and len(flaky_nodes) > 6
+    assert flaky_calls == clean_calls + 3
+    assert flaky["progress"]["iterations"] == clean["progress"]["iterations"] == 6
+
+
+def _closed_port_url() -> str:
+    """A loopback URL nothing listens on (the port was free a moment ago and is closed again)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return f"http://127.0.0.1:{s.getsockname()[1]}"
+
+
+def test_job_with_world_model_down_fails_naming_it_and_its_command(tmp_path: Path, site: Site) -> None:
+    url = f"sqlite:///{tmp_path / 'jobs.db'}"
+    upgrade(url)
+    sessions = session_factory(make_engine(url))
+    down = _closed_port_url()
+    with ExitStack() as stack:
+        urls = model_services(Script(site), stack)
+        settings = Settings(
+            _env_file=None,
+            database_url=url,
+            policy={"url": urls["policy"], "auth_token": MODEL_TOKEN},
+            world_model={"url": down, "auth_token": MODEL_TOKEN},
+            reward={"url": urls["reward"], "auth_token": MODEL_TOKEN},
+            search={"service_wait_s": 0},
+        )
+        env = job_environment(settings, sessions, open_cache=memory_page_cache)
+        service = JobService(sessions, settings, enqueue=lambda _job_id: None)
+        request = JobCreate(
+            objective=OBJECTIVE, start_url=site.root_url, observation=site.root_page, iterations=3
+        )
+        job = service.submit(request)
+        result = asyncio.run(run_job(job.id, env))
+
+    detail = service.get(job.id)
+    assert (result.status, detail.status) == ("failed", "failed")
+    assert detail.progress.iterations == 0 and detail.progress.nodes == 1
+    assert detail.error.startswith(f"the world model service at {down} does not answer")
+    assert "`websynth serve world-model`" in detail.error and "WEBSYNTH_WORLD_MODEL__URL" in detail.error
+    assert "policy service" not in detail.error and "reward service" not in detail.error
+
+
+def test_a_world_model_that_comes_back_during_the_wait_is_waited_for(tmp_path: Path, site: Site) -> None:
+    url = f"sqlite:///{tmp_path / 'jobs.db'}"
+    upgrade(url)
+    sessions = session_factory(make_engine(url))
+    with ExitStack() as stack:
+        urls = model_services(Script(site), stack)
+        base = Settings(_env_file=None)
+        world_settings = base.world_model.model_copy(update={"auth_token": MODEL_TOKEN})
+        world_settings.llm.max_tokens = 100_000
+        role = WorldModel(ScriptedBackend(Script(site).world_model), world_settings)
+        # bound but not listening: connections are refused until the "restart" finishes
+        late = LocalServer(create_app("world_model", role, world_settings))
+        stack.callback(late.stop)
+        timer = threading.Timer(4.0, late.start)  # past the client's own retries (~1.5 s)
+        timer.start()
+        stack.callback(timer.cancel)
+        settings = Settings(
+            _env_file=None,
+            database_url=url,
+            policy={"url": urls["policy"], "auth_token": MODEL_TOKEN},
+            world_model={"url": late.url, "auth_token": MODEL_TOKEN},
+            reward={"url": urls["reward"], "auth_token": MODEL_TOKEN},
+            search={"service_wait_s": 60},
+        )
+        env = job_environment(settings, sessions, open_cache=memory_page_cache)
+        service = JobService(sessions, settings, enqueue=lambda _job_id: None)
+        request = JobCreate(
+            objective=OBJECTIVE, start_url=site.root_url, observation=site.root_page, iterations=3
+        )
+        job = service.submit(request)
+        result = asyncio.run(run_job(job.id, env))
+        assert late.server.started  # the job ran only once the world model answered
+
+    detail = service.get(job.id)
+    assert (result.status, detail.status) == ("succeeded", "succeeded")
+    assert detail.progress.iterations == 3 and detail.progress.nodes > 1
+
+
+@pytest.mark.parametrize(("role", "setting"), [("policy", "POLICY"), ("world_model", "WORLD_MODEL"),
+                                               ("reward", "REWARD")])  # fmt: skip
+def test_a_refused_model_token_fails_the_job_naming_the_setting(
+    tmp_path: Path, site: Site, role: str, setting: str
+) -> None:
+    url = f"sqlite:///{tmp_path / 'jobs.db'}"
+    upgrade(url)
+    sessions = session_factory(make_engine(url))
+    with ExitStack() as stack:
+        urls = model_services(Script(site), stack)
+        sections = {r: {"url": urls[r], "auth_token": MODEL_TOKEN} for r in urls}
+        sections[role]["auth_token"] = "not-the-token"
+        settings = Settings(_env_file=None, database_url=url, **sections)
+        env = job_environment(settings, sessions, open_cache=memory_page_cache)
+        service = JobService(sessions, settings, enqueue=lambda _job_id: None)
+        request = JobCreate(
+            objective=OBJECTIVE, start_url=site.root_url, observation=site.root_page, iterations=3
+        )
+        job = service.submit(request)
+        result = asyncio.run(run_job(job.id, env))
+
+    detail = service.get(job.id)
+    assert (result.status, detail.status) == ("failed", "failed"), detail.error
+    name = role.replace("_", " ")
+    assert detail.error.startswith(f"the {name} service at {urls[role]} refused the token")
+    assert f"WEBSYNTH_{setting}__AUTH_TOKEN" in detail.error
+
+
+def test_runner_without_celery_on_sqlite_with_in_process_roles(tmp_path: Path, site: Site) -> None:
+    """The embedded path: the same runner over SQLite, the roles in process and the memory cache."""
+    url = f"sqlite:///{tmp_path / 'demo.db'}"
+    upgrade(url)
+    sessions = session_factory(make_engine(url))
+    settings = Settings(database_url=url)
+    settings.world_model.llm.max_tokens = 100_000
+    script = Script(site)
+    env = local_environment(
+        settings, sessions,
+        policy=Policy(ScriptedBackend(script.policy), settings.policy),
+        world_model=WorldModel(ScriptedBackend(script.world_model), settings.world_model),
+        reward=Reward(ScriptedBackend(script.reward), settings.reward),
+    )  # fmt: skip
+    service = JobService(sessions, settings, enqueue=lambda _job_id: None)
+    job = service.submit(
+        JobCreate(
+            objective=OBJECTIVE, start_url=site.root_url, observation=site.root_page, iterations=6, seed=2
+        )
+    )
+    result = asyncio.run(run_job(job.id, env))
+    assert (result.status, result.stop_reason, result.iterations_run) == ("succeeded", "iterations", 6)
+    detail = service.get(job.id)
+    assert detail.progress.nodes == len(service.tree(job.id).nodes) == result.new_nodes + 1
+    assert detail.cost.by_role["policy"].calls == 6
+    assert detail.progress.trajectories == len(service.trajectories(job.id).items) > 0
+    again = asyncio.run(run_job(job.id, env))  # a duplicate delivery of a finished job does nothing
+    assert again.status == "succeeded" and again.iterations_run == 0
+    assert service.get(job.id).attempts == 1
