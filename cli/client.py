@@ -380,13 +380,19 @@ def submit(
     iterations: int | None = typer.Option(None, min=1, help="iteration budget of each job"),
     max_depth: int | None = typer.Option(None, min=1, help="depth limit of each job"),
     seed: int | None = typer.Option(None, help="seed of each job"),
+    parallel: int | None = typer.Option(
+        None,
+        min=1,
+        max=32,
+        help="leaves each job expands together per batch (W; default: the API's WEBSYNTH_SEARCH__PARALLEL)",
+    ),
     follow_: bool = typer.Option(False, "--follow", "-f", help="show progress until the jobs finish"),
     interval: float = typer.Option(1.0, min=0.05, help="seconds between progress polls"),
     api_url: str | None = ApiOption,
     token: str | None = TokenOption,
 ) -> None:
     """Submit search jobs: a task-config file, one --objective with its --start-page, or --example."""
-    budgets = {"iterations": iterations, "max_depth": max_depth, "seed": seed}
+    budgets = {"iterations": iterations, "max_depth": max_depth, "seed": seed, "parallel": parallel}
     options = {k: v for k, v in budgets.items() if v is not None}
     with user_errors():
         if sum([task_file is not None, objective is not None, example]) != 1:

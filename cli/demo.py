@@ -32,6 +32,7 @@ from cli.client import EXIT_INPUT, CliError, choose_best, out, print_actions, us
 from common.db import session_factory
 from common.db.migrate import upgrade
 from common.db.session import make_engine
+from common.job_spec import JobSpec
 from common.settings import (
     BackendSettings,
     PolicySettings,
@@ -120,7 +121,13 @@ def smollm2_backend(model_path: Path | None) -> BackendSettings:
 
 
 def demo_settings(
-    out_dir: Path, model: ModelChoice, model_path: Path | None, ports: Ports, iterations: int, seed: int
+    out_dir: Path,
+    model: ModelChoice,
+    model_path: Path | None,
+    ports: Ports,
+    iterations: int,
+    seed: int,
+    parallel: int,
 ) -> Settings:
     """Everything the demo runs on comes from its arguments; a .env file (perhaps for compose) is ignored."""
     if model is ModelChoice.smollm2:
@@ -140,7 +147,7 @@ def demo_settings(
         policy=policy,
         world_model=WorldModelSettings(port=ports.world_model, llm=scripted_backend("world_model")),
         reward=RewardSettings(port=ports.reward, llm=scripted_backend("reward")),
-        search=SearchSettings(iterations=iterations, seed=seed),
+        search=SearchSettings(iterations=iterations, seed=seed, parallel=parallel),
     )
 
 
@@ -336,7 +343,10 @@ def demo(
     iterations: int | None = typer.Option(
         None, min=1, max=1000, help="search iterations, one expansion each (default: 30 scripted, 3 smollm2)"
     ),
-    seed: int = typer.Option(0, help="the search's seed: the same seed gives the same tree"),
+    seed: int = typer.Option(0, help="the search's seed: the same seed (and --parallel) gives the same tree"),
+    parallel: int = typer.Option(
+        JobSpec().parallel, min=1, max=32, help="leaves expanded together per batch (W; 1: one at a time)"
+    ),
     model_path: Path | None = typer.Option(
         None, help="smollm2: a checkpoint directory instead of the bundled one"
     ),
@@ -356,7 +366,7 @@ def demo(
         ports = Ports(policy_port, world_model_port, reward_port)
         if iterations is None:
             iterations = 3 if model is ModelChoice.smollm2 else 30
-        settings = demo_settings(out_dir, model, model_path, ports, iterations, seed)
+        settings = demo_settings(out_dir, model, model_path, ports, iterations, seed, parallel)
         models = describe_models(model, settings)
         site = load_site()
         out.print(f"[bold]WebSynthesis demo[/] with {models}", highlight=False)

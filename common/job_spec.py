@@ -35,7 +35,7 @@ class JobSpec(BaseModel):
     exploration: float = Field(1.0, ge=0.0, le=100.0, description="c in U = v + c * sqrt(ln n_P / n_C)")
     value_threshold: float = Field(0.9, ge=0.0, le=1.0, description="a child this valuable is a goal leaf")
     parallel: int = Field(
-        1, ge=1, le=32, description="W: leaves selected and expanded together per tree (a batch)"
+        4, ge=1, le=32, description="W: leaves selected and expanded together per tree (a batch)"
     )
     # trajectory extraction
     trajectory_threshold: float = Field(

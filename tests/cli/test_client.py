@@ -115,7 +115,10 @@ def test_an_unknown_job_is_named(search_api: Api) -> None:
 
 def test_submit_follow_show_and_export_a_job(search_api: Api, tmp_path: Path) -> None:
     auth = ["--api", search_api.url, "--token", search_api.token]
-    code, text = websynth("submit", "--example", "--iterations", "12", "--follow", "--interval", "0.1", *auth)
+    # one leaf at a time: twelve expansions go deep enough for the answer (W = 4 goes wider)
+    code, text = websynth(
+        "submit", "--example", "--iterations", "12", "--parallel", "1", "--follow", "--interval", "0.1", *auth
+    )
     assert code == 0, text
     job_id = text.split("submitted job ", 1)[1].split()[0]
     assert f"job {job_id}: succeeded (iterations)" in text

@@ -105,9 +105,10 @@ def test_the_same_seed_gives_the_same_tree_and_another_seed_another(first_run, t
     assert shape(tmp_path / "other" / "tree.json") != first  # the seed reaches the search
 
 
-def test_the_demo_at_seed_0_builds_the_golden_tree(first_run) -> None:
-    cwd, _ = first_run
-    tree = json.loads((cwd / "websynth-out" / "tree.json").read_text())
+def test_the_demo_one_leaf_at_a_time_builds_the_golden_tree(tmp_path: Path) -> None:
+    done = run_demo(tmp_path, "--parallel", "1")
+    assert done.returncode == 0, done.stderr
+    tree = json.loads((tmp_path / "websynth-out" / "tree.json").read_text())
     assert canonical(flatten(tree["root"])) == load_golden()["nodes"]
 
 

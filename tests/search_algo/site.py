@@ -185,5 +185,6 @@ def page_cache() -> MemoryPageCache:
 
 
 def mcts_config(**knobs: object) -> MCTSConfig:
-    """The search's view of a job spec with these knobs (the others at their defaults)."""
-    return MCTSConfig.of(JobSpec(**knobs))
+    """The search's view of a job spec with these knobs, the others at their defaults but W = 1
+    (one leaf per batch) unless ``parallel`` is given: most tests pin the one-leaf search."""
+    return MCTSConfig.of(JobSpec(**{"parallel": 1, **knobs}))

@@ -38,7 +38,7 @@ def example_search(**knobs):
 
 def test_the_example_task_at_seed_0_builds_the_golden_tree():
     golden = load_golden()
-    knobs = {k: golden["settings"][k] for k in ("iterations", "seed", "k")}
+    knobs = {k: golden["settings"][k] for k in ("iterations", "seed", "k", "parallel")}
     result = example_search(**knobs)
     assert canonical([n.to_dict() for n in result.tree]) == golden["nodes"]
 
@@ -47,3 +47,14 @@ def test_another_seed_builds_another_tree():
     golden = load_golden()
     result = example_search(iterations=golden["settings"]["iterations"], seed=1)
     assert canonical([n.to_dict() for n in result.tree]) != golden["nodes"]
+
+
+def test_w_leaves_in_flight_build_another_tree_the_same_every_time_and_still_answer():
+    golden = load_golden()
+    knobs = {"iterations": golden["settings"]["iterations"], "seed": 0, "parallel": 4}
+    first, second = example_search(**knobs), example_search(**knobs)
+    assert canonical([n.to_dict() for n in first.tree]) == canonical([n.to_dict() for n in second.tree])
+    assert canonical([n.to_dict() for n in first.tree]) != golden["nodes"]
+    answer = f"stop [{load_site().task.answer}]"
+    assert any(n.action == answer and n.terminal_reason == "goal" for n in first.tree)
+    assert len(first.reports) < golden["settings"]["iterations"]

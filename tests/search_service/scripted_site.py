@@ -157,6 +157,7 @@ class Script:
     held: threading.Event = field(default_factory=threading.Event)
     release: threading.Event = field(default_factory=threading.Event)
     calls: dict[str, int] = field(default_factory=lambda: {"policy": 0, "world_model": 0, "reward": 0})
+    policy_pages: list[str] = field(default_factory=list)  # the URL of each policy call, in order
 
     def _enter(self, role: str) -> None:
         self.calls[role] += 1
@@ -170,6 +171,7 @@ class Script:
         assert messages[0]["content"] == POLICY.system
         self._enter("policy")
         url = _url_of(_between(_user(messages), "\n\nOBSERVATION:\n", "\n\nWhat's the next action?"))
+        self.policy_pages.append(url)
         edges = list(self.site.edges.get(url, []))
         random.Random(f"policy:{seed}").shuffle(edges)
         if not edges:

@@ -11,6 +11,7 @@ from contextlib import ExitStack
 from pathlib import Path
 
 import pytest
+from sqlalchemy import select
 from starlette.types import ASGIApp, Receive, Scope, Send
 
 from common.db import make_engine, session_factory
@@ -22,7 +23,7 @@ from services.local_server import LocalServer
 from services.policy.role import Policy
 from services.reward.role import Reward
 from services.search.environment import job_environment, local_environment, memory_page_cache
-from services.search.jobs import JobService
+from services.search.jobs import JobService, ModelCall
 from services.search.runner import run_job
 from services.search.schemas import JobCreate
 from services.world_model.role import WorldModel
@@ -73,7 +74,12 @@ def _run(tmp: Path, site: Site, down: range) -> tuple[dict, list[tuple], int]:
         service = JobService(sessions, settings, enqueue=lambda _job_id: None)
         job = service.submit(
             JobCreate(
-                objective=OBJECTIVE, start_url=site.root_url, observation=site.root_page, iterations=6, seed=4
+                objective=OBJECTIVE,
+                start_url=site.root_url,
+                observation=site.root_page,
+                iterations=6,
+                seed=4,
+                parallel=1,  # one call per batch: the request count below is exact (W = 4: test_parallel)
             )
         )
         asyncio.run(run_job(job.id, job_environment(settings, sessions, open_cache=memory_page_cache)))
@@ -228,6 +234,10 @@ def test_runner_without_celery_on_sqlite_with_in_process_roles(tmp_path: Path, s
     detail = service.get(job.id)
     assert detail.progress.nodes == len(service.tree(job.id).nodes) == result.new_nodes + 1
     assert detail.cost.by_role["policy"].calls == 6
+    # W = 4: one commit per batch (1, 2, 3 selections here), its model calls filed under its start
+    with sessions() as s:
+        filed = set(s.scalars(select(ModelCall.iteration).where(ModelCall.job_id == job.id)))
+    assert result.batches == 3 and filed == {0, 1, 3, None}  # None: the extraction's reflections
     assert detail.progress.trajectories == len(service.trajectories(job.id).items) > 0
     again = asyncio.run(run_job(job.id, env))  # a duplicate delivery of a finished job does nothing
     assert again.status == "succeeded" and again.iterations_run == 0

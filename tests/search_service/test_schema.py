@@ -110,3 +110,25 @@ def test_alembic_cli_with_x_url_upgrades_and_finds_no_drift(empty_pg_url: str) -
     check = alembic("check")
     assert check.returncode == 0, check.stderr
     assert "No new upgrade operations detected" in check.stdout + check.stderr
+
+
+def test_jobs_stored_before_the_parallel_knob_keep_one_leaf_per_batch(empty_pg_url: str) -> None:
+    upgrade(empty_pg_url, "0001")
+    engine = make_engine(empty_pg_url)
+    sessions = session_factory(engine)
+    with transaction(sessions) as s:
+        jobs = {
+            status: Job(objective="o", start_observation="p", status=status, settings={"k": 3})
+            for status in ("queued", "running", "succeeded")
+        }
+        s.add_all(jobs.values())
+    upgrade(empty_pg_url)
+    with sessions() as s:
+        stored = {status: s.get(Job, job.id).settings for status, job in jobs.items()}
+    engine.dispose()
+    # an unfinished job resumes building the tree it started one leaf at a time; a finished one is left
+    assert stored == {
+        "queued": {"k": 3, "parallel": 1},
+        "running": {"k": 3, "parallel": 1},
+        "succeeded": {"k": 3},
+    }

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections import Counter
+
 from sqlalchemy import select
 
 from common.db import transaction
@@ -21,8 +23,8 @@ def tree_of(stack, job_id: str) -> list[tuple]:
     return [tuple(getattr(r, f) for f in TREE_FIELDS) for r in rows]
 
 
-def test_sigkilled_worker_mid_iteration_job_resumes_with_the_identical_tree(make_stack, site: Site) -> None:
-    script = Script(site, hold_policy_call=4)  # the 4th expansion blocks until released
+def test_sigkilled_worker_mid_batch_job_resumes_with_the_identical_tree(make_stack, site: Site) -> None:
+    script = Script(site, hold_policy_call=4)  # the 4th policy call blocks until released
     stack = make_stack(script)
     first = stack.start_worker()
     task = {
@@ -31,22 +33,24 @@ def test_sigkilled_worker_mid_iteration_job_resumes_with_the_identical_tree(make
         "observation": site.root_page,
         "iterations": 8,
         "seed": 11,
+        "parallel": 4,
     }
     job_id = stack.submit(**task)["id"]
 
     assert script.held.wait(60), first.log()[-3000:]
     mid = stack.job(job_id)
+    # batch 1 (the root) and batch 2 (its two children that are not a stop) are committed
     assert (mid["status"], mid["iterations"], mid["attempts"]) == ("running", 3, 1)
     before_kill = tree_of(stack, job_id)
     assert len(before_kill) == mid["nodes"] > 1
 
-    first.kill()  # in the middle of iteration 3: nothing of it is committed
+    first.kill()  # in the middle of batch 3: nothing of it is committed
     script.release.set()
     stack.start_worker()
     done = stack.wait(job_id)
     assert (done["status"], done["stop_reason"], done["iterations"]) == ("succeeded", "iterations", 8)
     assert done["attempts"] == 2  # RabbitMQ redelivered the unacknowledged job to the new worker
-    calls_resumed = script.calls["policy"]
+    calls_resumed = len(script.policy_pages)
 
     resumed = tree_of(stack, job_id)
     assert [n[0] for n in resumed] == list(range(len(resumed)))  # no gap, no duplicate
@@ -59,11 +63,16 @@ def test_sigkilled_worker_mid_iteration_job_resumes_with_the_identical_tree(make
     assert (reference["status"], reference["attempts"]) == ("succeeded", 1)
     assert tree_of(stack, reference_id) == resumed
     assert reference["cost"]["total_tokens"] == done["cost"]["total_tokens"]
-    # The killed delivery's half iteration is the only extra work: one policy call, re-run.
-    assert calls_resumed == (script.calls["policy"] - calls_resumed) + 1
+    # The killed delivery's unfinished batch is the only extra work: the killed job asked the
+    # policy about every page the reference did, plus at most one batch (W leaves x 3 rounds).
+    killed, uninterrupted = (
+        Counter(script.policy_pages[:calls_resumed]),
+        Counter(script.policy_pages[calls_resumed:]),
+    )
+    assert not uninterrupted - killed and 0 < (killed - uninterrupted).total() <= 4 * 3
 
 
-def test_cancel_stops_a_running_job_after_its_iteration_and_a_queued_job_never_starts(
+def test_cancel_stops_a_running_job_after_its_batch_and_a_queued_job_never_starts(
     make_stack, site: Site
 ) -> None:
     script = Script(site, hold_policy_call=2)
@@ -73,6 +82,7 @@ def test_cancel_stops_a_running_job_after_its_iteration_and_a_queued_job_never_s
         "start_url": site.root_url,
         "observation": site.root_page,
         "iterations": 30,
+        "parallel": 4,
     }
     queued = stack.submit(**task)["id"]
     cancelled = stack.api.post(f"/v1/jobs/{queued}/cancel").json()
@@ -88,7 +98,9 @@ def test_cancel_stops_a_running_job_after_its_iteration_and_a_queued_job_never_s
 
     done = stack.wait(running)
     assert (done["status"], done["stop_reason"]) == ("cancelled", "cancelled")
-    assert done["iterations"] == 2  # the iteration in flight finished and was kept; no third one began
+    # batch 2 (the root's two children that are not a stop) was in flight: it finished and was
+    # kept, and no third batch began
+    assert done["iterations"] == 3
     assert len(tree_of(stack, running)) == done["nodes"] > 1
     assert stack.api.get(f"/v1/jobs/{running}/trajectories").json()["items"] == []
 
