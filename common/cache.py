@@ -21,18 +21,34 @@ import asyncio
 import hashlib
 import logging
 import time
-from collections.abc import Callable, MutableMapping
+from collections.abc import Callable, MutableMapping, Sequence
 from typing import Literal
 from urllib.parse import parse_qsl, quote, urlencode, urlsplit, urlunsplit
 
 from redis import exceptions as redis_errors
 from redis.asyncio import Redis
 
+from common.actions import Action, ActionType
+
 log = logging.getLogger(__name__)
 
 Scope = Literal["job", "shared"]
 _DEFAULT_PORTS = {"http": 80, "https": 443}
 _OUTAGE_ERRORS = (redis_errors.ConnectionError, redis_errors.TimeoutError, OSError, TimeoutError)
+
+
+def known_next_url(action: Action, url_history: Sequence[str]) -> tuple[str, str] | None:
+    """``(url, source)`` of the page ``action`` leads to when no model is needed to know it:
+    ``goto [url]`` goes to its URL (``goto``), ``go_back`` to the last earlier URL (``history``).
+
+    The world model states these URLs the same way, so a search can look the page up before it
+    asks the model at all.
+    """
+    if action.type is ActionType.GOTO and action.text:
+        return action.text, "goto"
+    if action.type is ActionType.GO_BACK and url_history:
+        return url_history[-1], "history"
+    return None
 
 
 class InvalidURLError(ValueError):

@@ -37,6 +37,11 @@ class JobSpec(BaseModel):
     parallel: int = Field(
         4, ge=1, le=32, description="W: leaves selected and expanded together per tree (a batch)"
     )
+    url_first: bool | None = Field(
+        None,
+        description="ask the world model for the next URL first and for the page only when the URL "
+        "cache misses (null: on for world models served by the openai or vllm backend)",
+    )
     # trajectory extraction
     trajectory_threshold: float = Field(
         0.7, ge=0.0, le=1.0, description="a node this valuable ends a valuable trajectory"

@@ -97,12 +97,29 @@ class WorldModelRequest(BaseModel):
     objective: str = ""
     url_history: list[str] = Field(default_factory=list, description="earlier URLs, oldest first (go_back)")
     seed: Seed | None = None
+    draft: str | None = Field(
+        default=None,
+        description="predict: the reply so far (predict_url's), continued to the page instead of "
+        "predicting from scratch",
+    )
 
 
 class WorldModelResponse(BaseModel):
     observation: str
     url: str
     url_source: str = Field(default="", description="goto | history | model | derived")
+    usage: Usage = Field(default_factory=Usage)
+    prompt_version: str = ""
+    note: str = Field(default="", description="set when a draft could not be continued (one call instead)")
+
+
+class UrlPrediction(BaseModel):
+    """The first of two phases: the world model's reply up to the next page's URL."""
+
+    url: str
+    url_source: str = Field(description="goto | history | model | derived")
+    draft: str = Field(description="the reply so far; predict continues it to the page on a cache miss")
+    observation: str | None = Field(default=None, description="the page, when the reply already holds it")
     usage: Usage = Field(default_factory=Usage)
     prompt_version: str = ""
 

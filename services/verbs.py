@@ -19,6 +19,7 @@ from common.schemas import (
     ReflectionResponse,
     RewardRequest,
     RewardResponse,
+    UrlPrediction,
     WorldModelRequest,
     WorldModelResponse,
 )
@@ -45,6 +46,13 @@ PROPOSE = Verb("policy", "propose", PolicyRequest, PolicyResponse, "Propose dist
 PREDICT = Verb(
     "world_model", "predict", WorldModelRequest, WorldModelResponse, "Predict the next page and its URL"
 )
+PREDICT_URL = Verb(
+    "world_model",
+    "predict_url",
+    WorldModelRequest,
+    UrlPrediction,
+    "The reply up to the next page's URL (the first of two phases; predict continues it)",
+)
 SCORE = Verb("reward", "score", RewardRequest, RewardResponse, "Score a step 1-5 with the paper's rubric")
 REFLECT = Verb(
     "reward",
@@ -53,7 +61,7 @@ REFLECT = Verb(
     ReflectionResponse,
     "Write the rollback reflection for a failed sibling",
 )
-VERBS = (PROPOSE, PREDICT, SCORE, REFLECT)
+VERBS = (PROPOSE, PREDICT, PREDICT_URL, SCORE, REFLECT)
 
 
 @dataclass(frozen=True)

@@ -91,6 +91,11 @@ class Generation:
 
 @runtime_checkable
 class LLMBackend(Protocol):
+    """``continue_final_message=True``: the last message is the assistant's reply so far, which the
+    completion continues (no new turn is opened) and the returned text is the continuation only,
+    as vLLM's chat API does with ``continue_final_message=True, add_generation_prompt=False``. A
+    backend that cannot continue a reply raises ``LLMRequestError``."""
+
     name: str
     model: str
 
@@ -176,7 +181,9 @@ def _check_parts(i: int, parts: list[Any]) -> None:
             )
 
 
-def check_request(messages: list[Message], n: int, temperature: float, max_tokens: int) -> None:
+def check_request(
+    messages: list[Message], n: int, temperature: float, max_tokens: int, continue_final_message: bool = False
+) -> None:
     """Refuse malformed arguments the same way in every backend, before any work is done."""
     if not messages:
         raise LLMRequestError("messages must not be empty")
@@ -192,6 +199,8 @@ def check_request(messages: list[Message], n: int, temperature: float, max_token
             _check_text(i, content)
         else:
             _check_parts(i, content)
+    if continue_final_message and messages[-1]["role"] != "assistant":
+        raise LLMRequestError("continue_final_message needs an assistant message last (the text to continue)")
     if n < 1:
         raise LLMRequestError(f"n must be at least 1, got {n}")
     if temperature < 0:

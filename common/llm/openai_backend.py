@@ -13,6 +13,10 @@ Constraints are sent as ``structured_outputs`` ({"regex"}, {"choice"} or {"json"
 current vLLM reads; the removed ``guided_*`` keys would be ignored silently and leave the output
 unconstrained.
 
+``continue_final_message`` is sent as vLLM's chat API takes it (``continue_final_message: true,
+add_generation_prompt: false``; the reply is the continuation only); a server that does not know
+the fields answers 4xx, i.e. ``LLMRequestError``.
+
 Token usage comes from the response's ``usage``. The server reports only the total completion
 tokens, so per-completion counts are apportioned by text length and always sum to that total.
 """
@@ -76,6 +80,7 @@ class OpenAIBackend:
         seed: int | None,
         stop: list[str] | None,
         constraint: Constraint | None,
+        continue_final_message: bool = False,
     ) -> dict[str, Any]:
         body: dict[str, Any] = {
             "model": self.model,
@@ -91,6 +96,8 @@ class OpenAIBackend:
             body["stop"] = list(stop)
         if constraint is not None:
             body["structured_outputs"] = constraint.to_structured_outputs()
+        if continue_final_message:  # vLLM's chat extras; a server without them refuses (a 4xx)
+            body.update(continue_final_message=True, add_generation_prompt=False)
         return body
 
     async def generate(
@@ -103,8 +110,9 @@ class OpenAIBackend:
         seed: int | None = None,
         stop: list[str] | None = None,
         constraint: Constraint | None = None,
+        continue_final_message: bool = False,
     ) -> Generation:
-        check_request(messages, n, temperature, max_tokens)
+        check_request(messages, n, temperature, max_tokens, continue_final_message)
         body = self.build_body(
             messages,
             n=n,
@@ -113,6 +121,7 @@ class OpenAIBackend:
             seed=seed,
             stop=stop,
             constraint=constraint,
+            continue_final_message=continue_final_message,
         )
         start = time.perf_counter()
         data = await self._post_with_retries("/chat/completions", body)

@@ -13,6 +13,10 @@ A script is one of:
 
 A reply function receives the messages as sent, image parts included (``common.llm.base.image_count``
 tells a test whether the teacher was shown a screenshot); rules match the text parts only.
+``continue_final_message``: the script answers the prompt without the last (assistant) message, and
+the completion is the rest of that answer after the text given; an answer that does not start
+with it cannot be continued (``LLMRequestError``), as a model cannot continue a reply it would
+not have written. This is how a deterministic model continues its own reply.
 
 Tokens are whitespace-separated words, so counts are stable across machines. ``max_tokens``
 truncates to that many words (``finish_reason="length"``) and ``stop`` cuts as a real server would,
@@ -35,6 +39,7 @@ from common.llm.base import (
     Constraint,
     Generation,
     LLMError,
+    LLMRequestError,
     Message,
     check_request,
     cut_at_stop,
@@ -86,18 +91,22 @@ class ScriptedBackend:
         seed: int | None = None,
         stop: list[str] | None = None,
         constraint: Constraint | None = None,
+        continue_final_message: bool = False,
     ) -> Generation:
-        check_request(messages, n, temperature, max_tokens)
+        check_request(messages, n, temperature, max_tokens, continue_final_message)
         start = time.perf_counter()
         self.calls.append([dict(m) for m in messages])
+        prompt = messages[:-1] if continue_final_message else messages
         try:
-            texts = self._fn(messages, n=n, seed=seed, temperature=temperature)
+            texts = self._fn(prompt, n=n, seed=seed, temperature=temperature)
         except LLMError:
             raise
         except Exception as exc:  # a broken script is a backend failure, reported with its cause
             raise LLMError(f"scripted reply function failed: {type(exc).__name__}: {exc}") from exc
         if not isinstance(texts, list) or len(texts) != n or not all(isinstance(t, str) for t in texts):
             raise LLMError(f"scripted reply function must return a list of {n} strings, got {texts!r:.200}")
+        if continue_final_message:
+            texts = [_continuation(text, message_text(messages[-1])) for text in texts]
         completions = [_complete(text, max_tokens, stop) for text in texts]
         return Generation(
             completions=completions,
@@ -109,6 +118,12 @@ class ScriptedBackend:
 
     async def aclose(self) -> None:
         return None
+
+
+def _continuation(reply: str, given: str) -> str:
+    if not reply.startswith(given):
+        raise LLMRequestError(f"the scripted reply does not continue the given text {given[-60:]!r}")
+    return reply[len(given) :]
 
 
 def _complete(text: str, max_tokens: int, stop: list[str] | None) -> Completion:

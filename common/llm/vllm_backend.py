@@ -72,8 +72,15 @@ class VLLMBackend:
         tokenizer = AutoTokenizer.from_pretrained(checkpoint)
         return cls(engine, tokenizer, settings.model, lora_request=make_lora_request(settings.adapter_path))
 
-    def render_prompt(self, messages: list[Message]) -> str:
-        return self.tokenizer.apply_chat_template(messages, tokenize=False, add_generation_prompt=True)
+    def render_prompt(self, messages: list[Message], continue_final_message: bool = False) -> str:
+        """The chat template's prompt: a new assistant turn, or the last (assistant) message left
+        open to be continued."""
+        return self.tokenizer.apply_chat_template(
+            messages,
+            tokenize=False,
+            add_generation_prompt=not continue_final_message,
+            continue_final_message=continue_final_message,
+        )
 
     def sampling_params(
         self,
@@ -113,11 +120,12 @@ class VLLMBackend:
         seed: int | None = None,
         stop: list[str] | None = None,
         constraint: Constraint | None = None,
+        continue_final_message: bool = False,
     ) -> Generation:
-        check_request(messages, n, temperature, max_tokens)
+        check_request(messages, n, temperature, max_tokens, continue_final_message)
         require_text_only(messages, self.name)
         start = time.perf_counter()
-        prompt = self.render_prompt(messages)
+        prompt = self.render_prompt(messages, continue_final_message)
         try:
             params = self.sampling_params(
                 n=n,

@@ -1,10 +1,14 @@
-"""search re-cut: jobs stored before the job spec knew ``parallel`` keep one leaf per batch
+"""search re-cut: the URL cache's savings and notes on jobs, world-model calls by phase; jobs stored
+before the job spec knew ``parallel`` keep one leaf per batch
 
 Revision ID: search_0001
 Revises: 0001
 Create Date: 2026-12-15 12:00:00
 
-A job row stores its resolved spec; a knob the row lacks takes the spec's default when the job is
+``jobs.cache_saved`` counts the world-model calls (or their page halves) the URL cache made
+unnecessary, ``jobs.notes`` what a job's search had to work around (a world model that could not
+continue a reply), ``model_calls.phase`` which phase of a world-model call a row is (full, url,
+page). A job row stores its resolved spec; a knob the row lacks takes the spec's default when the job is
 run (``common.job_spec.stored_spec``). ``parallel`` (W) defaults to 4, but a queued or running job
 stored before it existed was searched, or resumes, one leaf at a time: its row gets ``parallel: 1``
 so a resumed job goes on building the tree it started.
@@ -42,6 +46,9 @@ def _store(job_id: str, settings: dict) -> None:
 
 
 def upgrade() -> None:
+    op.add_column("jobs", sa.Column("cache_saved", sa.Integer(), server_default="0", nullable=False))
+    op.add_column("jobs", sa.Column("notes", _JSON, nullable=True))
+    op.add_column("model_calls", sa.Column("phase", sa.String(length=8), nullable=True))
     for job_id, settings in _unfinished():
         if "parallel" not in settings:
             _store(job_id, {**settings, "parallel": 1})
@@ -51,3 +58,8 @@ def downgrade() -> None:
     """The older worker refuses knobs it does not know: unfinished jobs keep only the old ones."""
     for job_id, settings in _unfinished():
         _store(job_id, {k: v for k, v in settings.items() if k in _OLD_KNOBS})
+    with op.batch_alter_table("model_calls") as table:
+        table.drop_column("phase")
+    with op.batch_alter_table("jobs") as table:
+        table.drop_column("notes")
+        table.drop_column("cache_saved")

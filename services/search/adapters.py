@@ -39,9 +39,10 @@ from services.search.mcts import (
     Proposal,
     Score,
     ScoreInput,
+    UrlGuess,
 )
 from services.seeds import child_seed
-from services.verbs import PREDICT, PROPOSE, REFLECT, SCORE, Verb
+from services.verbs import PREDICT, PREDICT_URL, PROPOSE, REFLECT, SCORE, Verb
 
 REFLECTION = "reflection"  # the call-log role of a reflection (served by the reward service)
 T = TypeVar("T")
@@ -98,16 +99,15 @@ class CallLog:
             if self._in_flight == 0:
                 self.wait_s += time.perf_counter() - self._since
 
-    def ok(self, role: str, usage: Usage, latency_s: float) -> None:
-        self._records.append(
-            CallRecord(role, CallOutcome.OK, usage.prompt_tokens, usage.completion_tokens, latency_s)
-        )
+    def ok(self, role: str, usage: Usage, latency_s: float, phase: str | None = None) -> None:
+        tokens = (usage.prompt_tokens, usage.completion_tokens)
+        self._records.append(CallRecord(role, CallOutcome.OK, *tokens, latency_s, phase=phase))
 
-    def failed(self, role: str, exc: BaseException, latency_s: float) -> None:
+    def failed(self, role: str, exc: BaseException, latency_s: float, phase: str | None = None) -> None:
         usage = getattr(exc, "usage", None) or Usage()
         message = f"{type(exc).__name__}: {exc}"[:2000]
         tokens = (usage.prompt_tokens, usage.completion_tokens)
-        self._records.append(CallRecord(role, outcome_of(exc), *tokens, latency_s, message))
+        self._records.append(CallRecord(role, outcome_of(exc), *tokens, latency_s, message, phase))
 
     def drain(self) -> list[CallRecord]:
         records, self._records = self._records, []
@@ -129,10 +129,13 @@ async def _one(log: CallLog, client: Client, verb: Verb, request: BaseModel, rol
     return response
 
 
-async def _batch(log: CallLog, client: Client, verb: Verb, requests: list[Any]) -> list[Any]:
-    """One batch, one logged call per item; a failure of the whole request fails every item, and
-    an outage or refusal of the service is raised."""
+async def _batch(
+    log: CallLog, client: Client, verb: Verb, requests: list[Any], phase: str | list[str] | None = None
+) -> list[Any]:
+    """One batch, one logged call per item (with the item's ``phase``); a failure of the whole
+    request fails every item, and an outage or refusal of the service is raised."""
     role = verb.role
+    phases = phase if isinstance(phase, list) else [phase] * len(requests)
     started = time.perf_counter()
     try:
         results, elapsed = await log.timed(client.call_batch(verb, requests))
@@ -141,17 +144,17 @@ async def _batch(log: CallLog, client: Client, verb: Verb, requests: list[Any]) 
             raise ValueError(f"{role}: {len(results)} results for {len(requests)} requests")
     except Exception as exc:  # the whole request failed: every item failed with it
         elapsed = time.perf_counter() - started
-        for _ in requests:
-            log.failed(role, exc, elapsed)
+        for item_phase in phases:
+            log.failed(role, exc, elapsed, item_phase)
         raised = contract_error(role, exc)
         if raised is not exc:
             raise raised from exc
         return [exc] * len(requests)
-    for result in results:
+    for result, item_phase in zip(results, phases, strict=True):
         if isinstance(result, Exception):
-            log.failed(role, result, elapsed)
+            log.failed(role, result, elapsed, item_phase)
         else:
-            log.ok(role, result.usage, result.usage.latency_s or elapsed)
+            log.ok(role, result.usage, result.usage.latency_s or elapsed, item_phase)
     return results
 
 
@@ -178,29 +181,54 @@ class ServiceProposer:
 
 
 class ServicePredictor:
-    """``Predictor`` over a batch of the world model's ``predict``."""
+    """``Predictor`` over batches of the world model's ``predict`` and ``predict_url``; the calls
+    are logged by phase: ``full`` (one phase), ``url`` (up to the URL), ``page`` (the rest)."""
 
     def __init__(self, client: Client, log: CallLog) -> None:
         self._client = client
         self._log = log
 
     async def predict(self, state: NodeState, actions: list[str]) -> list[Prediction | Exception]:
-        requests = [
-            WorldModelRequest(
-                observation=state.observation,
-                url=state.url,
-                action=action,
-                objective=state.objective,
-                url_history=state.url_history,
-                seed=None if state.seed is None else child_seed(state.seed, j),
-            )
-            for j, action in enumerate(actions)
-        ]
-        results = await _batch(self._log, self._client, PREDICT, requests)
+        results = await _batch(self._log, self._client, PREDICT, _requests(state, actions), "full")
+        return [_prediction(r) for r in results]
+
+    async def predict_urls(self, state: NodeState, actions: list[str]) -> list[UrlGuess | Exception]:
+        results = await _batch(self._log, self._client, PREDICT_URL, _requests(state, actions), "url")
         return [
-            r if isinstance(r, Exception) else Prediction(observation=r.observation, url=r.url, usage=r.usage)
+            r if isinstance(r, Exception) else UrlGuess(r.url, r.draft, r.usage, r.observation)
             for r in results
         ]
+
+    async def finish_pages(
+        self, state: NodeState, actions: list[str], guesses: list[UrlGuess]
+    ) -> list[Prediction | Exception]:
+        requests = [
+            r.model_copy(update={"draft": g.draft or None})
+            for r, g in zip(_requests(state, actions), guesses, strict=True)
+        ]
+        phases = ["page" if g.draft else "full" for g in guesses]  # a known URL's page: from scratch
+        results = await _batch(self._log, self._client, PREDICT, requests, phases)
+        return [_prediction(r) for r in results]
+
+
+def _requests(state: NodeState, actions: list[str]) -> list[WorldModelRequest]:
+    return [
+        WorldModelRequest(
+            observation=state.observation,
+            url=state.url,
+            action=action,
+            objective=state.objective,
+            url_history=state.url_history,
+            seed=None if state.seed is None else child_seed(state.seed, j),
+        )
+        for j, action in enumerate(actions)
+    ]
+
+
+def _prediction(result: Any) -> Prediction | Exception:
+    if isinstance(result, Exception):
+        return result
+    return Prediction(observation=result.observation, url=result.url, usage=result.usage, note=result.note)
 
 
 class ServiceScorer:
@@ -238,11 +266,11 @@ class ServiceReflector:
         return await _one(self._log, self._client, REFLECT, req, REFLECTION)
 
 
-def service_models(clients: dict[str, Client], log: CallLog, k: int) -> Models:
+def service_models(clients: dict[str, Client], log: CallLog, k: int, *, url_first: bool = False) -> Models:
     """The search's models over the three roles' clients (``ServiceClient`` or ``InProcessClient``)."""
     return Models(
         proposer=ServiceProposer(clients["policy"], log, k),
         predictor=ServicePredictor(clients["world_model"], log),
         scorer=ServiceScorer(clients["reward"], log),
+        url_first=url_first,
     )
-

@@ -32,6 +32,9 @@ from services.verbs import ROLES
 
 log = logging.getLogger(__name__)
 
+# where the job spec's url_first (null) is on: backends that continue a reply cheaply (prefix caching)
+URL_FIRST_BACKENDS = frozenset({"openai", "vllm"})
+
 
 @dataclass
 class JobKit:
@@ -88,10 +91,12 @@ def job_environment(
         calls = CallLog()
         try:
             await require_services(by_role, settings)
-            identity = await world_model_identity(by_role["world_model"], settings)
+            backend, identity = await world_model_identity(by_role["world_model"], settings)
+            spec = claim.spec
+            url_first = spec.url_first if spec.url_first is not None else backend in URL_FIRST_BACKENDS
             async with opener(settings, claim, identity) as cache:
                 yield JobKit(
-                    models=service_models(by_role, calls, claim.spec.k),
+                    models=service_models(by_role, calls, spec.k, url_first=url_first),
                     cache=cache,
                     calls=calls,
                     reflector=ServiceReflector(by_role["reward"], calls),
@@ -156,14 +161,15 @@ async def require_services(clients: dict[str, Any], settings: Settings) -> None:
         delay = min(delay * 2, 30.0)
 
 
-async def world_model_identity(client: Any, settings: Settings) -> str:
-    """The identity the URL cache keys on: what the world model service says it serves."""
+async def world_model_identity(client: Any, settings: Settings) -> tuple[str, str]:
+    """The world model service's backend, and the identity the URL cache keys on: what the
+    service says it serves (``backend/model``)."""
     try:
         health = await client.health()
-        return f"{health.get('backend', '')}/{health.get('model', '')}"
+        backend, model = str(health.get("backend", "")), str(health.get("model", ""))
     except Exception:
-        llm = settings.world_model.llm
-        return f"{llm.backend}/{llm.model}"
+        backend, model = settings.world_model.llm.backend, settings.world_model.llm.model
+    return backend, f"{backend}/{model}"
 
 
 # --- the page cache -------------------------------------------------------------------------------

@@ -175,6 +175,7 @@ def _progress(claim: ClaimedJob, tree: Tree) -> SearchProgress:
         best_value=tree.best_value(),
         cache_hits=claim.cache_hits,
         cache_misses=claim.cache_misses,
+        cache_saved=claim.cache_saved,
     )
 
 

@@ -50,6 +50,7 @@ class Progress(FromRow):
     best_value: float
     cache_hits: int
     cache_misses: int
+    cache_saved: int = Field(description="world-model calls (or their page halves) the URL cache saved")
     trajectories: int = Field(validation_alias="trajectory_count")
     search_time_s: float
 
@@ -69,6 +70,10 @@ class Cost(FromRow):
     model_calls: int
     model_failures: int
     by_role: dict[str, RoleCost] = Field(default_factory=dict)
+    world_model_by_phase: dict[str, RoleCost] = Field(
+        default_factory=dict,
+        description="full: one call per page; url: the reply up to the URL (url_first); page: its rest",
+    )
 
 
 class JobSummary(FromRow):
@@ -95,6 +100,7 @@ class JobDetail(JobSummary):
     updated_at: datetime
     progress: Progress
     cost: Cost
+    notes: list[str] = Field(default_factory=list, description="what the search had to work around")
 
 
 class JobPage(BaseModel):

@@ -145,3 +145,29 @@ async def test_bad_messages_are_request_errors() -> None:
         await backend.generate([])
     with pytest.raises(LLMRequestError, match="role"):
         await backend.generate([{"role": "tool", "content": "x"}])
+
+
+async def test_a_reply_is_continued_from_the_text_given_as_a_deterministic_model_would(messages) -> None:
+    reply = "Let's think. URL: http://a/cart\nIn summary, the page is ```[1] link 'Cart'``` [END]"
+    seen: list[list[dict]] = []
+
+    def script(prompt, *, n, seed, temperature):
+        seen.append(prompt)
+        return [reply] * n
+
+    backend = ScriptedBackend(script)
+    head = await backend.generate(messages, stop=["In summary"])
+    draft = head.texts[0] + "In summary"
+    rest = await backend.generate(
+        [*messages, {"role": "assistant", "content": draft}], continue_final_message=True, stop=["[END]"]
+    )
+    assert head.texts == ["Let's think. URL: http://a/cart\n"]
+    assert (
+        rest.texts == [", the page is ```[1] link 'Cart'``` "]
+        and draft + rest.texts[0] == reply[: reply.index("[END]")]
+    )
+    assert seen[1] == messages  # the script answers the prompt without the draft
+    with pytest.raises(LLMRequestError, match="does not continue"):
+        await backend.generate(
+            [*messages, {"role": "assistant", "content": "Something else"}], continue_final_message=True
+        )

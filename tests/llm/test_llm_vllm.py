@@ -269,3 +269,18 @@ def test_importing_common_llm_loads_neither_vllm_nor_torch() -> None:
         [sys.executable, "-c", code], cwd=root, capture_output=True, text=True, check=True
     )
     assert result.stdout.strip() == "[]"
+
+
+async def test_continuing_a_reply_leaves_the_last_assistant_message_open(vllm_backend, messages) -> None:
+    draft = {
+        "role": "assistant",
+        "content": "Let's think step-by-step. The link opens the cart.\nURL: http://a/cart\n",
+    }
+    await vllm_backend.generate([*messages, draft], continue_final_message=True)
+    prompt = vllm_backend.engine.requests[-1]["prompt"]
+    assert prompt == vllm_backend.tokenizer.apply_chat_template(
+        [*messages, draft], tokenize=False, add_generation_prompt=False, continue_final_message=True
+    )
+    assert prompt.endswith(draft["content"])  # no end of turn, no new assistant turn after it
+    with pytest.raises(LLMRequestError, match="assistant message last"):
+        await vllm_backend.generate(messages, continue_final_message=True)

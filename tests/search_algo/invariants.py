@@ -1,11 +1,14 @@
-"""The tree invariants WebMCTS promises after every iteration (docs/architecture.md)."""
+"""The tree invariants WebMCTS promises after every batch, and ``drive``: a search that checks them."""
 
 from __future__ import annotations
 
+import asyncio
 import math
 from collections import Counter
 
-from services.search.mcts import MCTSConfig, TerminalReason, Tree
+from services.search.mcts import MCTSConfig, SearchProgress, TerminalReason, Tree, search
+
+from .site import OBJECTIVE, scripted_models
 
 
 def check_tree(tree: Tree, config: MCTSConfig, selections: Counter[int]) -> None:
@@ -56,3 +59,31 @@ def check_tree(tree: Tree, config: MCTSConfig, selections: Counter[int]) -> None
         if node.unexpandable_reason is not None:
             assert node.unexpandable_reason.strip()
     assert tree.root.visits == sum(selections.values())
+
+
+def run(coro):
+    return asyncio.run(coro)
+
+
+async def drive(site, config, models=None, cache=None, check=True, tree=None, start=0):
+    """``mcts.search`` with an on-batch hook that checks the tree invariants after every batch."""
+    models = models or scripted_models(site)
+    tree = tree or Tree.new(OBJECTIVE, site.root.observation, site.root.url)
+    selections: Counter[int] = Counter()
+
+    async def on_batch(report):
+        first_new = len(tree) - len(report.new_nodes)
+        assert [n.id for n in report.new_nodes] == list(range(first_new, len(tree)))
+        assert report.updated_nodes[0].id == report.selected[0] and report.updated_nodes[-1].id == 0
+        selections.update(report.selected)
+        if check and start == 0:
+            check_tree(tree, config, selections)
+        return True
+
+    progress = SearchProgress(iterations=start, nodes=len(tree))
+    result = await search(tree, models, config, cache, progress=progress, on_batch=on_batch)
+    return tree, result.stop_reason, result.progress, result.reports
+
+
+def goal_nodes(tree):
+    return [n for n in tree if n.terminal_reason == TerminalReason.GOAL]

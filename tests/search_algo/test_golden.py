@@ -20,7 +20,7 @@ from .golden import canonical, load_golden
 from .site import mcts_config
 
 
-def example_search(**knobs):
+def example_search(url_first=False, log=None, **knobs):
     site = load_site()
     page = site.page(site.task.start_url)
     roles = {
@@ -29,7 +29,7 @@ def example_search(**knobs):
         "reward": Reward(ScriptedBackend(replies.reward), RewardSettings()),
     }
     clients = {role: InProcessClient(obj) for role, obj in roles.items()}
-    models = service_models(clients, CallLog(), knobs.pop("k", 3))
+    models = service_models(clients, log or CallLog(), knobs.pop("k", 3), url_first=url_first)
     cache = MemoryPageCache(world_model_id="scripted/example-site-world_model", job_id="golden")
     config = mcts_config(**knobs)
     tree = Tree.new(site.task.intent, page.text, site.task.start_url)
@@ -58,3 +58,27 @@ def test_w_leaves_in_flight_build_another_tree_the_same_every_time_and_still_ans
     answer = f"stop [{load_site().task.answer}]"
     assert any(n.action == answer and n.terminal_reason == "goal" for n in first.tree)
     assert len(first.reports) < golden["settings"]["iterations"]
+
+
+def test_url_first_builds_the_golden_tree_and_generates_only_the_pages_the_cache_misses():
+    golden = load_golden()
+    knobs = {k: golden["settings"][k] for k in ("iterations", "seed", "k", "parallel")}
+    one_log, two_log = CallLog(), CallLog()
+    example_search(False, one_log, **dict(knobs))
+    two = example_search(True, two_log, **dict(knobs))
+    assert canonical([n.to_dict() for n in two.tree]) == golden["nodes"]
+
+    def by_phase(log: CallLog) -> dict[str, tuple[int, int]]:
+        calls = [c for c in log.drain() if c.role == "world_model"]
+        return {p: (len(cs), sum(c.completion_tokens for c in cs)) for p in {c.phase for c in calls}
+                for cs in [[c for c in calls if c.phase == p]]}  # fmt: skip
+
+    one, url_first = by_phase(one_log), by_phase(two_log)
+    (pages, page_tokens), saved = one["full"], two.progress.cache_saved
+    assert set(url_first) == {"url", "page"} and url_first["url"][0] == pages  # every URL asked first
+    # the misses only (a hit that remains: two links of one page to one URL, both generated)
+    assert url_first["page"][0] == pages - saved and saved >= two.progress.cache_hits - 1
+    hit_rate = saved / pages
+    tokens_saved = 1 - (url_first["url"][1] + url_first["page"][1]) / page_tokens
+    # the hits saved their pages; the short URL replies of every prediction are what remains
+    assert hit_rate > 0.5 and hit_rate - 0.1 <= tokens_saved < hit_rate

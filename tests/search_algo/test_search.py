@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import asyncio
-import re
 from collections import Counter
 
 import pytest
@@ -15,61 +13,28 @@ from common.settings import SearchSettings
 from services.search.mcts import (
     MCTSConfig,
     Models,
-    Prediction,
     Proposal,
-    Score,
     SearchProgress,
     StopReason,
     TerminalReason,
     Tree,
     check_budget,
-    run_batch,
     search,
     select,
 )
 from services.seeds import iteration_rng
 
-from .invariants import check_tree
+from .invariants import drive, goal_nodes, run
 from .site import (
     GOAL_PATH,
     OBJECTIVE,
-    Edge,
     ScriptedPredictor,
     ScriptedProposer,
     ScriptedScorer,
-    Site,
     mcts_config,
     page_cache,
     scripted_models,
 )
-
-
-def run(coro):
-    return asyncio.run(coro)
-
-
-async def drive(site, config, models=None, cache=None, check=True, tree=None, start=0):
-    """``mcts.search`` with an on-batch hook that checks the tree invariants after every batch."""
-    models = models or scripted_models(site)
-    tree = tree or Tree.new(OBJECTIVE, site.root.observation, site.root.url)
-    selections: Counter[int] = Counter()
-
-    async def on_batch(report):
-        first_new = len(tree) - len(report.new_nodes)
-        assert [n.id for n in report.new_nodes] == list(range(first_new, len(tree)))
-        assert report.updated_nodes[0].id == report.selected[0] and report.updated_nodes[-1].id == 0
-        selections.update(report.selected)
-        if check and start == 0:
-            check_tree(tree, config, selections)
-        return True
-
-    progress = SearchProgress(iterations=start, nodes=len(tree))
-    result = await search(tree, models, config, cache, progress=progress, on_batch=on_batch)
-    return tree, result.stop_reason, result.progress, result.reports
-
-
-def goal_nodes(tree):
-    return [n for n in tree if n.terminal_reason == TerminalReason.GOAL]
 
 
 def test_search_finds_the_goal_three_steps_deep_within_twelve_iterations(site):
@@ -197,13 +162,6 @@ def test_a_policy_answering_nonsense_marks_the_node_instead_of_crashing(site):
         assert tree.root.unexpandable_reason == reason and stop == StopReason.EXHAUSTED
 
 
-def test_a_broken_cache_degrades_to_no_cache(site):
-    class FakeDownCache:
-        async def get_or_set(self, url, page):
-            raise ConnectionError("redis down")
-
-    tree, _, progress, _ = run(drive(site, mcts_config(iterations=30, seed=0), cache=FakeDownCache()))
-    assert goal_nodes(tree) and progress.cache_hits == 0 and progress.cache_misses > 0
 
 
 def test_a_raising_policy_marks_the_node_and_the_search_continues_elsewhere(site):
@@ -346,22 +304,8 @@ def test_a_resumed_tree_continues_exactly_like_an_uninterrupted_one(site):
     assert resumed.to_dict() == whole.to_dict()
 
 
-def test_two_branches_reaching_one_url_share_the_first_page(site):
-    cache = page_cache()
-    tree, _, progress, reports = run(drive(site, mcts_config(iterations=30, seed=0), cache=cache))
-    product = [n for n in tree if n.url == site.pages["product"].url and n.action == "click [1173]"]
-    assert len(product) == 2 and product[0].parent_id != product[1].parent_id
-    # the sales-menu branch imagined another page for this URL; the first page generated won
-    assert product[0].observation == product[1].observation == site.pages["product"].observation
-    assert progress.cache_hits == cache.hits == sum(r.cache_hits for r in reports) >= 1
-    # the cache also holds the start page, stored before the first prediction (not counted)
-    assert progress.cache_misses == cache.misses - 1 == len(cache.store) - 1
 
 
-def test_without_a_cache_the_second_branch_keeps_its_own_page(site):
-    tree, _, progress, _ = run(drive(site, mcts_config(iterations=30, seed=0), cache=None))
-    pages = {n.observation for n in tree if n.url == site.pages["product"].url and n.action == "click [1173]"}
-    assert len(pages) == 2 and progress.cache_hits == progress.cache_misses == 0
 
 
 def test_max_depth_makes_leaves_and_ends_the_search_with_max_depth(site):
@@ -459,60 +403,7 @@ def test_the_search_config_is_the_job_specs_view_and_the_spec_holds_the_bounds()
     assert JobSpec(wall_time_s=3).wall_time_s == 3  # an int is a fine float
 
 
-class _InPlaceSite:
-    """Two levels on one URL: the root navigates to /list, then a tab click on /list changes it in place."""
-
-    list_url = "http://shop.test/list"
-    head = "Tab 0 (current): List\n\n[1] RootWebArea 'List' focused: True\n"
-    list_page = head + "\t[2] tab 'Reviews' selected: False"
-    reviews_page = head + "\t[2] tab 'Reviews' selected: True"
-
-    class Proposer:
-        async def propose(self, state):
-            action = "click [5]" if state.depth == 0 else "click [2]"
-            return Proposal([Candidate(action=action, reasoning="go on")])
-
-    class Predictor:
-        async def predict(self, state, actions):
-            page = _InPlaceSite.list_page if state.depth == 0 else _InPlaceSite.reviews_page
-            return [Prediction(observation=page, url=_InPlaceSite.list_url) for _ in actions]
-
-    class Scorer:
-        async def score(self, objective, items):
-            return [Score(score=3, reason="ok", value=0.5) for _ in items]
 
 
-def test_an_in_place_change_on_the_same_url_is_not_replaced_by_the_cached_page():
-    site = _InPlaceSite
-    models = Models(site.Proposer(), site.Predictor(), site.Scorer())
-    root = "Tab 0 (current): Home\n\n[1] RootWebArea 'Home' focused: True\n\t[5] link 'List'"
-    tree = Tree.new("read the reviews", root, "http://shop.test/")
-    cache = page_cache()
-    config = mcts_config(iterations=2, seed=0, k=1)
-    first = run(run_batch(tree, config, models, cache, 0, 1))
-    second = run(run_batch(tree, config, models, cache, 1, 1))
-    (listing,) = first.new_nodes
-    (reviews,) = second.new_nodes
-    assert listing.url == reviews.url == site.list_url
-    # the navigation to /list went through the cache; the tab click on /list did not
-    assert (first.cache_misses, second.cache_hits, second.cache_misses) == (1, 0, 0)
-    assert reviews.observation == site.reviews_page != listing.observation
 
 
-def test_a_go_back_to_the_start_url_gets_the_real_start_page(site):
-    imagined = re.sub(r"\[(\d+)\]", lambda m: f"[{int(m.group(1)) + 500}]", site.root.observation)
-    edges = dict(site.edges)
-    edges["product"] = [*site.edges["product"], Edge("go_back", "dashboard", "Back to the start.", imagined)]
-    here = Site(site.pages, edges)
-    result = asyncio.run(
-        search(
-            Tree.new(OBJECTIVE, here.root.observation, here.root.url),
-            scripted_models(here),
-            mcts_config(iterations=6, seed=0),
-            page_cache(),
-        )
-    )
-    backs = [n for n in result.tree if n.action == "go_back"]
-    assert backs, "the search never expanded the product page"
-    assert all(n.url == here.root.url and n.observation == here.root.observation for n in backs)
-    assert sum(r.cache_hits for r in result.reports) >= len(backs)

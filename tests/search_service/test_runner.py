@@ -16,6 +16,7 @@ from starlette.types import ASGIApp, Receive, Scope, Send
 
 from common.db import make_engine, session_factory
 from common.db.migrate import upgrade
+from common.llm import LLMRequestError
 from common.llm.scripted import ScriptedBackend
 from common.settings import Settings
 from services.app import create_app
@@ -242,3 +243,73 @@ def test_runner_without_celery_on_sqlite_with_in_process_roles(tmp_path: Path, s
     again = asyncio.run(run_job(job.id, env))  # a duplicate delivery of a finished job does nothing
     assert again.status == "succeeded" and again.iterations_run == 0
     assert service.get(job.id).attempts == 1
+
+
+class FakeNoContinuationBackend(ScriptedBackend):
+    """A backend that, like an OpenAI server without vLLM's chat extras, cannot continue a reply."""
+
+    async def generate(self, messages, *, continue_final_message=False, **kwargs):
+        if continue_final_message:
+            raise LLMRequestError("HTTP 400: unknown field continue_final_message")
+        return await super().generate(messages, **kwargs)
+
+
+def _local_job(tmp_path: Path, site: Site, name: str, world_backend=None, **knobs) -> tuple[JobService, str]:
+    url = f"sqlite:///{tmp_path / f'{name}.db'}"
+    upgrade(url)
+    sessions = session_factory(make_engine(url))
+    settings = Settings(_env_file=None, database_url=url)
+    settings.world_model.llm.max_tokens = 100_000
+    script = Script(site)
+    env = local_environment(
+        settings,
+        sessions,
+        policy=Policy(ScriptedBackend(script.policy), settings.policy),
+        world_model=WorldModel(world_backend or ScriptedBackend(script.world_model), settings.world_model),
+        reward=Reward(ScriptedBackend(script.reward), settings.reward),
+    )
+    service = JobService(sessions, settings, enqueue=lambda _job_id: None)
+    request = JobCreate(objective=OBJECTIVE, start_url=site.root_url, observation=site.root_page, **knobs)
+    job = service.submit(request)
+    assert asyncio.run(run_job(job.id, env)).status == "succeeded"
+    return service, job.id
+
+
+def _nodes(service: JobService, job_id: str) -> list[tuple]:
+    return [(n.id, n.parent_id, n.action, n.url, n.observation, n.value) for n in service.tree(job_id).nodes]
+
+
+def test_a_url_first_job_records_its_world_model_calls_by_phase_and_builds_the_same_tree(
+    tmp_path: Path, site: Site
+) -> None:
+    knobs = {"iterations": 12, "seed": 3}
+    one, one_id = _local_job(tmp_path, site, "one", url_first=False, **knobs)
+    two, two_id = _local_job(tmp_path, site, "two", url_first=True, **knobs)
+    assert _nodes(two, two_id) == _nodes(one, one_id)
+    plain, first = one.get(one_id), two.get(two_id)
+    assert set(plain.cost.world_model_by_phase) == {"full"}
+    phases = first.cost.world_model_by_phase
+    assert (
+        set(phases) == {"url", "page"}
+        and phases["url"].calls == plain.cost.world_model_by_phase["full"].calls
+    )
+    assert phases["page"].calls == phases["url"].calls - first.progress.cache_saved
+    assert first.progress.cache_saved > 0 and plain.progress.cache_saved == 0
+    assert (
+        first.cost.by_role["world_model"].completion_tokens
+        < plain.cost.by_role["world_model"].completion_tokens
+    )
+
+
+def test_a_world_model_that_cannot_continue_a_reply_falls_back_to_one_call_and_the_job_says_so(
+    tmp_path: Path, site: Site
+) -> None:
+    knobs = {"iterations": 8, "seed": 3}
+    one, one_id = _local_job(tmp_path, site, "one", url_first=False, **knobs)
+    backend = FakeNoContinuationBackend(Script(site).world_model)
+    job, job_id = _local_job(tmp_path, site, "fallback", world_backend=backend, url_first=True, **knobs)
+    assert _nodes(job, job_id) == _nodes(one, one_id)
+    detail = job.get(job_id)
+    (note,) = detail.notes
+    assert "could not continue a reply" in note and "unknown field continue_final_message" in note
+    assert set(detail.cost.world_model_by_phase) == {"url", "page", "full"}  # one phase after the first

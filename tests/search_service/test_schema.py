@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 from alembic.autogenerate import compare_metadata
 from alembic.migration import MigrationContext
-from sqlalchemy import inspect, select
+from sqlalchemy import inspect, select, text
 from sqlalchemy.exc import IntegrityError
 
 from common.db import Base, CollectionRun, Transition, make_engine, session_factory, transaction
@@ -115,20 +115,20 @@ def test_alembic_cli_with_x_url_upgrades_and_finds_no_drift(empty_pg_url: str) -
 def test_jobs_stored_before_the_parallel_knob_keep_one_leaf_per_batch(empty_pg_url: str) -> None:
     upgrade(empty_pg_url, "0001")
     engine = make_engine(empty_pg_url)
-    sessions = session_factory(engine)
-    with transaction(sessions) as s:
-        jobs = {
-            status: Job(objective="o", start_observation="p", status=status, settings={"k": 3})
-            for status in ("queued", "running", "succeeded")
-        }
-        s.add_all(jobs.values())
+    columns = "objective, start_url, start_observation, status, cancel_requested, attempts, iterations, " \
+        "node_count, best_value, prompt_tokens, completion_tokens, cache_hits, cache_misses, model_calls, " \
+        "model_failures, search_time_s, trajectory_count, created_at, updated_at"  # fmt: skip
+    with engine.begin() as conn:  # rows as the schema of revision 0001 has them
+        for status in ("queued", "running", "succeeded"):
+            conn.execute(
+                text(f"INSERT INTO jobs (id, settings, {columns}) VALUES (:id, :settings, 'o', '', 'p', "
+                     ":status, false, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, now(), now())"),
+                {"id": status, "status": status, "settings": '{"k": 3}'},
+            )  # fmt: skip
     upgrade(empty_pg_url)
-    with sessions() as s:
-        stored = {status: s.get(Job, job.id).settings for status, job in jobs.items()}
+    with session_factory(engine)() as s:
+        stored = {status: s.get(Job, status).settings for status in ("queued", "running", "succeeded")}
     engine.dispose()
     # an unfinished job resumes building the tree it started one leaf at a time; a finished one is left
-    assert stored == {
-        "queued": {"k": 3, "parallel": 1},
-        "running": {"k": 3, "parallel": 1},
-        "succeeded": {"k": 3},
-    }
+    one_leaf = {"k": 3, "parallel": 1}
+    assert stored == {"queued": one_leaf, "running": one_leaf, "succeeded": {"k": 3}}

@@ -110,6 +110,30 @@ def test_predict_returns_the_page_and_the_models_url(world_model_service, admin_
     assert (body["url"], body["url_source"]) == ("http://forum.example/f/pics", "model")
 
 
+def test_predict_url_answers_the_url_first_and_predict_continues_its_draft(
+    world_model_service, admin_page, forum_page
+):
+    body = wm_body(admin_page, f"click [{admin_page.ids[0]}]")
+    guess = post(world_model_service, "/v1/predict_url", body)
+    assert guess.status_code == 200, guess.text
+    first = guess.json()
+    assert (first["url"], first["url_source"], first["observation"]) == (
+        "http://forum.example/f/pics",
+        "model",
+        None,
+    )
+    assert first["draft"].endswith("In summary, the next web page observation is")
+    page = post(world_model_service, "/v1/predict", {**body, "draft": first["draft"]})
+    assert page.status_code == 200, page.text
+    assert (page.json()["observation"], page.json()["url"], page.json()["note"]) == (
+        forum_page.observation,
+        "http://forum.example/f/pics",
+        "",
+    )
+    batch = post(world_model_service, "/v1/predict_url/batch", {"items": [body, body]})
+    assert [item["result"]["url"] for item in batch.json()["results"]] == ["http://forum.example/f/pics"] * 2
+
+
 def test_score_and_reflect(reward_service, admin_page, forum_page):
     score = post(
         reward_service,

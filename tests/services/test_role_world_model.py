@@ -7,6 +7,7 @@ import hashlib
 
 import pytest
 
+from common.llm import LLMRequestError, ScriptedBackend
 from common.schemas import WorldModelRequest
 from common.settings import WorldModelSettings
 from services.roles import RoleError, RoleInputError
@@ -170,3 +171,61 @@ def test_a_reply_cut_at_the_token_limit_is_malformed(scripted, admin_page, forum
     req = WorldModelRequest(observation=admin_page.observation, url=admin_page.url, action="go_back")
     with pytest.raises(RoleError, match=r"cut off|token|incomplete|limit"):
         asyncio.run(role.predict(req))
+
+
+# --- two phases: the URL first, the page only on a cache miss -------------------------------------
+
+
+def test_the_url_phase_stops_at_the_url_and_its_continuation_is_the_one_call_page(
+    scripted, admin_page, forum_page
+):
+    reply = wm_reply(forum_page.observation, "http://forum.example/f/pics")
+    rounds = scripted([reply], [reply], [reply])
+    role = WorldModel(rounds.backend, WorldModelSettings())
+    req = WorldModelRequest(
+        observation=admin_page.observation, url=admin_page.url, action=f"click [{admin_page.ids[0]}]"
+    )
+    guess = asyncio.run(role.predict_url(req))
+    assert (guess.url, guess.url_source, guess.observation) == ("http://forum.example/f/pics", "model", None)
+    assert guess.draft.endswith("\nIn summary, the next web page observation is") and "```" not in guess.draft
+    page = asyncio.run(role.predict(req.model_copy(update={"draft": guess.draft})))
+    whole = asyncio.run(role.predict(req))
+    assert (page.observation, page.url, page.url_source) == (whole.observation, whole.url, whole.url_source)
+    assert page.note == "" and page.usage.calls == guess.usage.calls == 1
+    # the URL phase is a short completion; the page phase does not repeat it
+    assert guess.usage.completion_tokens < page.usage.completion_tokens < whole.usage.completion_tokens
+
+
+def test_an_action_that_names_its_url_gets_it_without_a_model_call(scripted, admin_page):
+    rounds = scripted()  # no scripted round: any backend call would fail the test
+    role = WorldModel(rounds.backend, WorldModelSettings())
+    base = {
+        "observation": admin_page.observation,
+        "url": admin_page.url,
+        "url_history": ["http://a.test/prev"],
+    }
+    back = asyncio.run(role.predict_url(WorldModelRequest(action="go_back", **base)))
+    goto = asyncio.run(role.predict_url(WorldModelRequest(action="goto [http://a.test/x]", **base)))
+    assert (back.url, back.url_source, back.draft) == ("http://a.test/prev", "history", "")
+    assert (goto.url, goto.url_source, goto.draft) == ("http://a.test/x", "goto", "")
+    assert rounds.calls == [] and back.usage.calls == goto.usage.calls == 0
+
+
+def test_a_backend_that_cannot_continue_a_reply_gets_one_call_and_the_answer_says_so(
+    scripted, admin_page, forum_page
+):
+    class FakeNoContinuation(ScriptedBackend):
+        async def generate(self, messages, *, continue_final_message=False, **kwargs):
+            if continue_final_message:
+                raise LLMRequestError("this server knows no continue_final_message")
+            return await super().generate(messages, **kwargs)
+
+    reply = wm_reply(forum_page.observation, "http://forum.example/f/pics")
+    role = WorldModel(FakeNoContinuation([reply]), WorldModelSettings())
+    req = WorldModelRequest(
+        observation=admin_page.observation, url=admin_page.url, action=f"click [{admin_page.ids[0]}]"
+    )
+    guess = asyncio.run(role.predict_url(req))
+    page = asyncio.run(role.predict(req.model_copy(update={"draft": guess.draft})))
+    assert (page.observation, page.url) == (forum_page.observation, "http://forum.example/f/pics")
+    assert "could not continue a reply" in page.note and "knows no continue_final_message" in page.note

@@ -62,6 +62,7 @@ class CallRecord:
     completion_tokens: int = 0
     latency_s: float = 0.0
     error: str | None = None
+    phase: str | None = None  # world model: full, url or page (see services.search.mcts.pages)
 
 
 @dataclass
@@ -79,6 +80,7 @@ class ClaimedJob:
     usage: Usage
     cache_hits: int
     cache_misses: int
+    cache_saved: int
     resumed: bool
 
     @property
@@ -152,6 +154,7 @@ class JobLifecycle:
                 usage=Usage(prompt_tokens=job.prompt_tokens, completion_tokens=job.completion_tokens),
                 cache_hits=job.cache_hits,
                 cache_misses=job.cache_misses,
+                cache_saved=job.cache_saved,
                 resumed=resumed,
             )
 
@@ -180,6 +183,7 @@ class JobLifecycle:
                     completion_tokens=Job.completion_tokens + usage.completion_tokens,
                     cache_hits=Job.cache_hits + report.cache_hits,
                     cache_misses=Job.cache_misses + report.cache_misses,
+                    cache_saved=Job.cache_saved + report.cache_saved,
                     model_calls=Job.model_calls + len(write.calls),
                     model_failures=Job.model_failures + failures,
                     updated_at=utcnow(),
@@ -193,6 +197,8 @@ class JobLifecycle:
             if report.new_nodes:
                 session.execute(insert(Node), [node_row(job_id, n) for n in report.new_nodes])
             _update_nodes(session, job_id, report.updated_nodes)
+            if report.notes:
+                _add_notes(session, job_id, report.notes)
             _add_calls(session, job_id, report.iteration, write.calls)
         return bool(cancel_requested)
 
@@ -260,6 +266,12 @@ class JobLifecycle:
                 job.error = reason
 
 
+def _add_notes(session: Session, job_id: str, notes: list[str]) -> None:
+    job = session.get(Job, job_id)
+    if job is not None:
+        job.notes = [*(job.notes or []), *(n for n in notes if n not in (job.notes or []))]
+
+
 def _finish(job: Job, status: JobStatus, stop_reason: str | None) -> None:
     job.status = status.value
     job.stop_reason = stop_reason
@@ -305,6 +317,7 @@ def _add_calls(session: Session, job_id: str, iteration: int | None, calls: list
                     "latency_s": c.latency_s,
                     "outcome": c.outcome.value,
                     "error": c.error,
+                    "phase": c.phase,
                 }
                 for c in calls
             ],

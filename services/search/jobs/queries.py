@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from itertools import groupby
+from typing import Any
 
 from sqlalchemy import Select, case, func, select
 from sqlalchemy.orm import Session, sessionmaker
@@ -56,7 +57,11 @@ class JobQueries:
     def get(self, job_id: str) -> JobDetail:
         with self.sessions() as session:
             job = _job(session, job_id)
-            by_role = _cost_by_role(session, job_id)
+            by_role = _cost_by(session, job_id, ModelCall.role)
+            by_phase = _cost_by(session, job_id, ModelCall.phase, ModelCall.role == "world_model")
+        cost = Cost.model_validate(job).model_copy(
+            update={"by_role": by_role, "world_model_by_phase": by_phase}
+        )
         return JobDetail(
             **JobSummary.model_validate(job).model_dump(),
             settings=job.settings,
@@ -65,7 +70,8 @@ class JobQueries:
             started_at=job.started_at,
             updated_at=job.updated_at,
             progress=Progress.model_validate(job),
-            cost=Cost.model_validate(job).model_copy(update={"by_role": by_role}),
+            cost=cost,
+            notes=job.notes or [],
         )
 
     def tree(self, job_id: str) -> TreeView:
@@ -146,27 +152,28 @@ def _nodes(job_id: str) -> Select[tuple[Node]]:
     return select(Node).where(Node.job_id == job_id).order_by(Node.node_index)
 
 
-def _cost_by_role(session: Session, job_id: str) -> dict[str, RoleCost]:
+def _cost_by(session: Session, job_id: str, key: Any, *where: Any) -> dict[str, RoleCost]:
+    """The job's model calls summed by ``key`` (a column); rows without a key are left out."""
     failed = func.sum(case((ModelCall.outcome != CallOutcome.OK.value, 1), else_=0))
     rows = session.execute(
         select(
-            ModelCall.role,
+            key,
             func.count(),
             failed,
             func.sum(ModelCall.prompt_tokens),
             func.sum(ModelCall.completion_tokens),
             func.sum(ModelCall.latency_s),
         )
-        .where(ModelCall.job_id == job_id)
-        .group_by(ModelCall.role)
+        .where(ModelCall.job_id == job_id, key.is_not(None), *where)
+        .group_by(key)
     ).all()
     return {
-        role: RoleCost(
+        name: RoleCost(
             calls=calls,
             failures=int(failures or 0),
             prompt_tokens=int(prompt or 0),
             completion_tokens=int(completion or 0),
             latency_s=float(latency or 0.0),
         )
-        for role, calls, failures, prompt, completion, latency in rows
+        for name, calls, failures, prompt, completion, latency in rows
     }

@@ -79,10 +79,14 @@ class Job(Base):
     completion_tokens: Mapped[int] = mapped_column(BigInteger, default=0)
     cache_hits: Mapped[int] = mapped_column(Integer, default=0)
     cache_misses: Mapped[int] = mapped_column(Integer, default=0)
+    # world-model calls (or their page halves) the cache made unnecessary
+    cache_saved: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
     model_calls: Mapped[int] = mapped_column(Integer, default=0)
     model_failures: Mapped[int] = mapped_column(Integer, default=0)
     search_time_s: Mapped[float] = mapped_column(Float, default=0.0)
     trajectory_count: Mapped[int] = mapped_column(Integer, default=0)
+    # what the job's search had to work around (a world model that could not continue a reply)
+    notes: Mapped[list[Any] | None]
     # timestamps
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
     started_at: Mapped[datetime | None]
@@ -185,6 +189,8 @@ class ModelCall(Base):
     latency_s: Mapped[float] = mapped_column(Float, default=0.0)
     outcome: Mapped[str] = mapped_column(String(16), default=CallOutcome.OK.value)
     error: Mapped[str | None] = mapped_column(Text)
+    # the world model's calls: full (one phase), url (the reply up to the URL), page (its rest)
+    phase: Mapped[str | None] = mapped_column(String(8))
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
 
 

@@ -16,6 +16,7 @@ from services.search.mcts.interfaces import (
     Score,
     ScoreInput,
     Scorer,
+    UrlGuess,
 )
 from services.search.mcts.search import BatchReport, SearchResult, backpropagate, record, run_batch, search
 from services.search.mcts.select import InFlight, Pick, select, select_batch
@@ -46,6 +47,7 @@ __all__ = [
     "TerminalReason",
     "Tree",
     "TreeError",
+    "UrlGuess",
     "apply",
     "backpropagate",
     "check_budget",

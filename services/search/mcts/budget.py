@@ -37,6 +37,7 @@ class SearchProgress:
     best_value: float = 0.0
     cache_hits: int = 0
     cache_misses: int = 0
+    cache_saved: int = 0
 
     @property
     def total_tokens(self) -> int:

@@ -1,11 +1,12 @@
 """Expansion of a batch of picked leaves, in stages, and only then the tree changes.
 
 The stages run over every pick of the batch at once, so each model service sees the batch's
-requests together (a vLLM server batches them): all policy calls, then all world-model calls,
-then the page cache in pick order (so which branch's page wins a URL does not depend on timing),
-then all reward calls. ``expand`` returns what the models said (``Expansion``s) without touching
-the tree; ``apply`` adds one node's children. A ``ModelOutage`` or ``ModelRefused`` from any call
-leaves the batch unapplied, so the tree is exactly as before it.
+requests together (a vLLM server batches them): all policy calls, then the pages (cache lookups
+and world-model calls, ``pages.py``), then the page cache in pick order (so which branch's page
+wins a URL does not depend on timing), then all reward calls. ``expand`` returns what the
+models said (``Expansion``s) without touching the tree; ``apply`` adds one node's children. A
+``ModelOutage`` or ``ModelRefused`` from any call leaves the batch unapplied, so the tree is
+exactly as before it.
 
 Per node: the node's seed (``Pick.seed``) goes to the policy; child ``j`` is predicted and scored
 with ``child_seed(seed, j)``. Candidates are parsed, made canonical and de-duplicated in order;
@@ -22,7 +23,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from common.actions import ActionParseError, parse_action
-from common.cache import normalise_url
 from common.schemas import Candidate, HistoryStep, Usage
 from services.search.mcts.config import MCTSConfig
 from services.search.mcts.interfaces import (
@@ -36,6 +36,7 @@ from services.search.mcts.interfaces import (
     Score,
     ScoreInput,
 )
+from services.search.mcts.pages import predict_pages, through_cache
 from services.search.mcts.select import Pick
 from services.search.mcts.tree import Node, TerminalReason, Tree
 from services.seeds import child_seed
@@ -53,6 +54,8 @@ class Expansion:
     unexpandable_reason: str | None = None  # set when there are no children to add
     cache_hits: int = 0
     cache_misses: int = 0
+    cache_saved: int = 0  # world-model calls (or their page halves) the cache made unnecessary
+    notes: list[str] = field(default_factory=list)
 
 
 @dataclass
@@ -65,6 +68,7 @@ class _Plan:
     predictions: list[Prediction | Exception] = field(default_factory=list)
     scores: list[Score | Exception] = field(default_factory=list)
     usages: list[Usage] = field(default_factory=list)
+    failures: list[Exception] = field(default_factory=list)  # each failure's tokens count once
     result: Expansion = field(init=False)
 
     def __post_init__(self) -> None:
@@ -83,9 +87,9 @@ async def expand(
     plans = [_Plan(p, node_state(tree, p.node, p.seed)) for p in picks]
     await _all(_propose(models, plan) for plan in plans)
     live = [plan for plan in plans if plan.candidates]
-    await _all(_predict(models, cache, plan) for plan in live)
+    await _all(predict_pages(models, cache, plan) for plan in live)
     for plan in live:  # in pick order: the first page generated for a URL wins, whatever the timing
-        await _through_cache(cache, plan)
+        await through_cache(cache, plan)
     await _all(_score(models, tree.objective, plan) for plan in live)
     for plan in live:
         _children(plan, config)
@@ -136,93 +140,6 @@ async def _propose(models: Models, plan: _Plan) -> None:
         why = proposal.error or (f"{dropped} malformed" if dropped else "the policy returned none")
         plan.fail(f"no valid candidates ({why})")
     plan.candidates = candidates
-
-
-async def _predict(models: Models, cache: PageCache | None, plan: _Plan) -> None:
-    """One result per candidate. ``stop`` ends the episode on the current page: no model call."""
-    node, cands = plan.pick.node, plan.candidates
-    if node.parent_id is None:
-        await _seed_with_start_page(cache, node)
-    to_predict = [c.action for c in cands if not _is_stop(c.action)]
-    predicted: list[Prediction | Exception] = []
-    if to_predict:
-        try:
-            predicted = list(await models.predictor.predict(plan.state, to_predict))
-        except (ModelOutage, ModelRefused):
-            raise
-        except Exception as exc:
-            predicted = [exc] * len(to_predict)
-        if len(predicted) != len(to_predict):
-            err = ValueError(f"world model returned {len(predicted)} results for {len(to_predict)} actions")
-            predicted = [err] * len(to_predict)
-    it = iter(predicted)
-    seen: set[int] = set()  # one exception for the whole call is accounted once
-    for cand in cands:
-        if _is_stop(cand.action):
-            plan.predictions.append(Prediction(observation=node.observation, url=node.url))
-            continue
-        result = next(it)
-        if isinstance(result, Exception):
-            if id(result) not in seen:
-                seen.add(id(result))
-                plan.usages.append(_usage_of(result))
-        elif isinstance(result, Prediction):
-            plan.usages.append(result.usage)
-            if not result.observation.strip():
-                result = ValueError("world model returned an empty page")
-        else:
-            result = TypeError(f"world model returned {type(result).__name__}, not a Prediction")
-        plan.predictions.append(result)
-
-
-async def _through_cache(cache: PageCache | None, plan: _Plan) -> None:
-    """The first page generated for a URL wins; every later branch reaching that URL sees it.
-
-    A prediction that stays on the node's own URL (a tab switch, an opened menu, typed text, or a
-    world-model URL derived as ``<url>#ws-...``) changed the page in place: the URL does not
-    identify that state, so the cache is not consulted for it. Otherwise the cached parent page
-    would overwrite the action's effect. A cache that fails is no cache for that page.
-    """
-    if cache is None:
-        return
-    node, out = plan.pick.node, []
-    for cand, pred in zip(plan.candidates, plan.predictions, strict=True):
-        if (
-            isinstance(pred, Exception)
-            or not pred.url
-            or _is_stop(cand.action)
-            or _same_page_url(pred.url, node.url)
-        ):
-            out.append(pred)
-            continue
-        try:
-            page, hit = await cache.get_or_set(pred.url, pred.observation)
-        except Exception:  # a broken cache degrades to no cache, never to a failed expansion
-            page, hit = pred.observation, False
-        if not isinstance(page, str) or not page.strip():
-            page, hit = pred.observation, False
-        if hit:
-            plan.result.cache_hits += 1
-        else:
-            plan.result.cache_misses += 1
-        out.append(Prediction(observation=page, url=pred.url, usage=pred.usage))
-    plan.predictions = out
-
-
-async def _seed_with_start_page(cache: PageCache | None, root: Node) -> None:
-    """Put the real start page under its URL before any prediction can claim that URL.
-
-    The start page is the one state the search knows for certain; without it in the cache a
-    branch that comes back to the start URL (``go_back`` from depth 1, a home link) would get
-    what the world model imagines there. Not counted as a hit or a miss: those count the
-    predictions that went through the cache, and this is none.
-    """
-    if cache is None or not root.url:
-        return
-    try:
-        await cache.get_or_set(root.url, root.observation)
-    except Exception:  # a broken cache degrades to no cache
-        return
 
 
 async def _score(models: Models, objective: str, plan: _Plan) -> None:
@@ -338,13 +255,6 @@ def _terminal_reason(value: float, action: str, depth: int, config: MCTSConfig) 
 
 def _is_stop(action: str) -> bool:
     return parse_action(action).is_stop
-
-
-def _same_page_url(a: str, b: str) -> bool:
-    try:
-        return normalise_url(a) == normalise_url(b)
-    except ValueError:
-        return a == b
 
 
 def _usage_of(exc: BaseException) -> Usage:

@@ -74,11 +74,23 @@ class Proposal:
 
 @dataclass
 class Prediction:
-    """The world model's next page for one action."""
+    """The next page for one action: the world model's, or the cache's (``cached``) for its URL."""
 
     observation: str
     url: str
     usage: Usage = field(default_factory=Usage)
+    cached: bool = False
+    note: str = ""  # the predictor had to work around something (a draft it could not continue)
+
+
+@dataclass
+class UrlGuess:
+    """The world model's reply up to the next page's URL: the first of two phases."""
+
+    url: str
+    draft: str  # the reply so far; ``finish_pages`` continues it ("" : predict from scratch)
+    usage: Usage = field(default_factory=Usage)
+    observation: str | None = None  # the reply held the whole page already
 
 
 @dataclass
@@ -108,8 +120,21 @@ class Proposer(Protocol):
 
 @runtime_checkable
 class Predictor(Protocol):
+    """The world model. ``predict`` answers in one call per action; with ``Models.url_first`` the
+    search asks ``predict_urls`` first and ``finish_pages`` only for the URLs its cache misses."""
+
     async def predict(self, state: NodeState, actions: list[str]) -> list[Prediction | Exception]:
         """One result per action, in order; a failing action is its exception, not a raise."""
+        ...
+
+    async def predict_urls(self, state: NodeState, actions: list[str]) -> list[UrlGuess | Exception]:
+        """One guess per action, in order; a failing action is its exception, not a raise."""
+        ...
+
+    async def finish_pages(
+        self, state: NodeState, actions: list[str], guesses: list[UrlGuess]
+    ) -> list[Prediction | Exception]:
+        """Each guess continued to its page, in order; a failing action is its exception."""
         ...
 
 
@@ -122,6 +147,10 @@ class Scorer(Protocol):
 
 @runtime_checkable
 class PageCache(Protocol):
+    async def get(self, url: str) -> str | None:
+        """The page stored under ``url``, or None; a lookup changes nothing."""
+        ...
+
     async def get_or_set(self, url: str, page: str) -> tuple[str, bool]:
         """Store ``page`` under ``url`` unless one is there; return (page to use, hit)."""
         ...
@@ -129,8 +158,10 @@ class PageCache(Protocol):
 
 @dataclass
 class Models:
-    """The three roles one search uses."""
+    """The three roles one search uses. ``url_first``: ask the world model for URLs first (the
+    search turns it off when the predictor says it cannot continue a reply)."""
 
     proposer: Proposer
     predictor: Predictor
     scorer: Scorer
+    url_first: bool = False

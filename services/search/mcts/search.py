@@ -36,6 +36,8 @@ class BatchReport:
     usage: Usage = field(default_factory=Usage)
     cache_hits: int = 0
     cache_misses: int = 0
+    cache_saved: int = 0  # world-model calls (or their page halves) the cache made unnecessary
+    notes: list[str] = field(default_factory=list)  # what the predictor had to work around
     goals: int = 0  # new goal leaves
     expanded: int = 0  # picked nodes that got children
     stop: StopReason | None = None  # EXHAUSTED or MAX_DEPTH when nothing was selected
@@ -105,6 +107,8 @@ async def run_batch(
         report.usage = report.usage + expansion.usage
         report.cache_hits += expansion.cache_hits
         report.cache_misses += expansion.cache_misses
+        report.cache_saved += expansion.cache_saved
+        report.notes += [n for n in expansion.notes if n not in report.notes]
     report.updated_nodes = list(updated.values())
     report.goals = sum(1 for n in report.new_nodes if n.terminal_reason == TerminalReason.GOAL)
     return report
@@ -139,3 +143,4 @@ def record(progress: SearchProgress, report: BatchReport, tree: Tree) -> None:
     progress.best_value = tree.best_value()
     progress.cache_hits += report.cache_hits
     progress.cache_misses += report.cache_misses
+    progress.cache_saved += report.cache_saved
