@@ -173,42 +173,58 @@ class RedisPageCache(_PageKeys):
 
     async def get_or_set(self, url: str, page: str) -> tuple[str, bool]:
         """``(page to use, hit)``: the stored page of ``url``, or ``page`` after storing it."""
-        key = self.key(url)
-        if key is None or not self._available():
-            self.count(False)
-            return page, False
-        try:
-            async with asyncio.timeout(self.op_timeout_s):
-                # One transaction: SET NX either stores our page or leaves the first writer's,
-                # and GET returns whichever is there now, so no expiry can slip in between.
-                async with self.redis.pipeline(transaction=True) as pipe:
-                    pipe.set(key, page, nx=True, ex=self.ttl_s)
-                    pipe.get(key)
-                    stored, current = await pipe.execute()
-        except _OUTAGE_ERRORS as exc:
-            self._outage(exc)
-            self.count(False)
-            return page, False
-        self._recovered()
-        if stored or current is None:
-            self.count(False)
-            return page, False
-        self.count(True)
-        return _text(current), True
+        return (await self.get_or_set_many([(url, page)]))[0]
+
+    async def get_or_set_many(self, items: Sequence[tuple[str, str]]) -> list[tuple[str, bool]]:
+        """``get_or_set`` of each ``(url, page)`` in order, in one round trip to Redis.
+
+        One transaction: each SET NX either stores its page or leaves the first writer's, and the
+        GET after it returns whichever is there now, so no expiry can slip in between; an earlier
+        item of the same URL is the first writer of a later one.
+        """
+        keys = [self.key(url) for url, _ in items]
+        answers = [(page, False) for _, page in items]
+        todo = [i for i, key in enumerate(keys) if key is not None]
+        if todo and self._available():
+            try:
+                async with asyncio.timeout(self.op_timeout_s), self.redis.pipeline(transaction=True) as pipe:
+                    for i in todo:
+                        pipe.set(keys[i], items[i][1], nx=True, ex=self.ttl_s)
+                        pipe.get(keys[i])
+                    replies = await pipe.execute()
+            except _OUTAGE_ERRORS as exc:
+                self._outage(exc)
+            else:
+                self._recovered()
+                for n, i in enumerate(todo):
+                    stored, current = replies[2 * n], replies[2 * n + 1]
+                    if not stored and current is not None:
+                        answers[i] = (_text(current), True)
+        for _, hit in answers:
+            self.count(hit)
+        return answers
 
     async def get(self, url: str) -> str | None:
         """The stored page of ``url`` or None; a lookup only, so the counters do not change."""
-        key = self.key(url)
-        if key is None or not self._available():
-            return None
+        return (await self.get_many([url]))[0]
+
+    async def get_many(self, urls: Sequence[str]) -> list[str | None]:
+        """``get`` of each URL, in one round trip to Redis."""
+        keys = [self.key(url) for url in urls]
+        todo = [i for i, key in enumerate(keys) if key is not None]
+        found: list[str | None] = [None] * len(urls)
+        if not todo or not self._available():
+            return found
         try:
             async with asyncio.timeout(self.op_timeout_s):
-                current = await self.redis.get(key)
+                values = await self.redis.mget([keys[i] for i in todo])
         except _OUTAGE_ERRORS as exc:
             self._outage(exc)
-            return None
+            return found
         self._recovered()
-        return None if current is None else _text(current)
+        for i, value in zip(todo, values, strict=True):
+            found[i] = None if value is None else _text(value)
+        return found
 
 
 def _text(value: str | bytes) -> str:
@@ -261,6 +277,12 @@ class MemoryPageCache(_PageKeys):
         self.count(False)
         return page, False
 
+    async def get_or_set_many(self, items: Sequence[tuple[str, str]]) -> list[tuple[str, bool]]:
+        return [await self.get_or_set(url, page) for url, page in items]
+
     async def get(self, url: str) -> str | None:
         key = self.key(url)
         return None if key is None else self._lookup(key)
+
+    async def get_many(self, urls: Sequence[str]) -> list[str | None]:
+        return [await self.get(url) for url in urls]

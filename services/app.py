@@ -20,7 +20,7 @@ from fastapi.responses import Response
 from prometheus_client import CONTENT_TYPE_LATEST
 
 from common.llm import build_backend
-from common.schemas import BatchItemResult, BatchRequest, BatchResponse, ErrorBody, Usage
+from common.schemas import ErrorBody, Usage
 from common.settings import ServiceSettings, Settings
 from services.http import (
     ApiError,
@@ -94,8 +94,9 @@ def _add_verb(
     auth = [Depends(bearer_auth(settings.auth_token))]
     request_model: Any = verb.request
     response_model: Any = verb.response
-    batch_request: Any = BatchRequest[request_model]
-    batch_response: Any = BatchResponse[response_model]
+    batch_request: Any = verb.batch_request
+    batch_response: Any = verb.batch_response
+    item_result: Any = verb.item_result
 
     async def single(req: request_model) -> response_model:
         resp = await call(req)
@@ -117,11 +118,11 @@ def _add_verb(
                     raise outcome
                 if isinstance(outcome, RoleError):
                     usage = usage + outcome.usage
-                results.append(BatchItemResult[response_model](ok=False, error=item_error(outcome, metrics)))
+                results.append(item_result(ok=False, error=item_error(outcome, metrics)))
             else:
                 metrics.add_usage(outcome.usage)
                 usage = usage + outcome.usage
-                results.append(BatchItemResult[response_model](ok=True, result=outcome))
+                results.append(item_result(ok=True, result=outcome))
         return batch_response(results=results, usage=usage)
 
     for path, endpoint, model, summary in (

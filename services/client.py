@@ -16,7 +16,7 @@ from typing import Any, Self
 import httpx
 from pydantic import BaseModel, ValidationError
 
-from common.schemas import BatchResponse, ErrorBody
+from common.schemas import ErrorBody
 from services.verbs import Verb
 
 
@@ -156,7 +156,7 @@ class ServiceClient:
             return []
         body = json.dumps({"items": [p.model_dump(mode="json") for p in payloads]}).encode()
         response = await self._send("POST", verb.batch_path, body)
-        parsed = BatchResponse[verb.response].model_validate_json(response.content)  # type: ignore[name-defined]
+        parsed = verb.batch_response.model_validate_json(response.content)
         if len(parsed.results) != len(payloads):
             raise ServiceError(
                 f"batch of {len(payloads)} answered with {len(parsed.results)} results", kind="protocol"

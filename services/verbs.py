@@ -9,10 +9,14 @@ method on its role.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 from pydantic import BaseModel
 
 from common.schemas import (
+    BatchItemResult,
+    BatchRequest,
+    BatchResponse,
     PolicyRequest,
     PolicyResponse,
     ReflectionRequest,
@@ -40,6 +44,19 @@ class Verb:
     @property
     def batch_path(self) -> str:
         return f"/v1/{self.name}/batch"
+
+    @cached_property
+    def batch_request(self) -> type[BaseModel]:
+        """``BatchRequest[request]``, made once (pydantic builds a class per parametrization)."""
+        return BatchRequest[self.request]  # type: ignore[name-defined]
+
+    @cached_property
+    def batch_response(self) -> type[BaseModel]:
+        return BatchResponse[self.response]  # type: ignore[name-defined]
+
+    @cached_property
+    def item_result(self) -> type[BaseModel]:
+        return BatchItemResult[self.response]  # type: ignore[name-defined]
 
 
 PROPOSE = Verb("policy", "propose", PolicyRequest, PolicyResponse, "Propose distinct valid candidate actions")

@@ -5,6 +5,10 @@ directly. Resuming is the normal path, not a special case: every run loads whate
 database holds (just the root on a first run) and continues at the job's selection count, whose
 generators (``services.seeds``) make the continuation identical to an uninterrupted run.
 
+Each batch is committed in a thread while the next batch's model calls are in flight (double
+buffering: the commit costs the loop only the snapshot of its rows and a read of the cancel flag);
+commits stay in order, at most one is pending, and the search's end waits for the last.
+
 A model service that is unavailable mid-job (``ModelOutage``) leaves the batch it hit unapplied;
 the runner waits (``search.outage_backoff_s``, doubling, then the services' health) and searches
 on from the same tree, up to ``search.outage_retries`` times, then fails the job naming the
@@ -51,7 +55,8 @@ class RunResult:
     new_nodes: int = 0
     wall_s: float = 0.0  # the search, database writes included
     model_wait_s: float = 0.0  # the part of wall_s with at least one model call in flight
-    db_write_s: float = 0.0  # the part of wall_s spent committing batches
+    db_write_s: float = 0.0  # time the commits took (in a thread, beside the next batch's calls)
+    db_wait_s: float = 0.0  # the part of wall_s the loop waited for the database
     extraction_s: float = 0.0
     notes: list[str] = field(default_factory=list)
 
@@ -105,42 +110,94 @@ async def search_job(
 ) -> StopReason:
     """``mcts.search`` from the stored tree, each batch committed; an outage waits and searches on."""
     progress = _progress(claim, tree)
-    search_settings = env.settings.search
+    retries = env.settings.search.outage_retries
     started, wait_at_start = time.perf_counter(), kit.calls.wait_s
-
-    async def commit(report: BatchReport) -> bool:
-        """One transaction per batch; go on unless a cancel was requested."""
-        write_started = time.perf_counter()
-        write = BatchWrite(report, len(tree), tree.best_value(), progress.elapsed_s, kit.calls.drain())
-        cancel_requested = env.lifecycle.save_batch(claim.id, claim.lease, write)
-        result.db_write_s += time.perf_counter() - write_started
-        result.batches += 1
-        result.iterations_run += len(report.selected)
-        result.expanded_nodes += report.expanded
-        result.new_nodes += len(report.new_nodes)
-        return not cancel_requested
-
     try:
-        for rerun in range(search_settings.outage_retries + 1):
-            try:
-                found = await search(
-                    tree, kit.models, MCTSConfig.of(spec), kit.cache, progress=progress, on_batch=commit
-                )
-                return found.stop_reason
-            except ModelOutage as outage:
-                if rerun == search_settings.outage_retries:
-                    raise JobFailed(f"{outage}; gave up after {rerun} reruns") from outage
-                log.warning(
-                    "job %s: %s; rerun %d of %d", claim.id, outage, rerun + 1, search_settings.outage_retries
-                )
-                await asyncio.sleep(search_settings.outage_backoff_s * 2**rerun)
-                await kit.ready()
-            except ModelRefused as refused:
-                raise JobFailed(refused_message(refused, env)) from refused
+        async with Committer(env, claim, tree, progress, kit, result) as commit:
+            for rerun in range(retries + 1):
+                try:
+                    config = MCTSConfig.of(spec)
+                    found = await search(
+                        tree, kit.models, config, kit.cache, progress=progress, on_batch=commit
+                    )
+                    return found.stop_reason
+                except ModelOutage as outage:
+                    if rerun == retries:
+                        raise JobFailed(f"{outage}; gave up after {rerun} reruns") from outage
+                    log.warning("job %s: %s; rerun %d of %d", claim.id, outage, rerun + 1, retries)
+                    await asyncio.sleep(env.settings.search.outage_backoff_s * 2**rerun)
+                    await kit.ready()
+                except ModelRefused as refused:
+                    raise JobFailed(refused_message(refused, env)) from refused
         raise AssertionError("unreachable")  # the last rerun returns or raises
     finally:
         result.wall_s = time.perf_counter() - started
         result.model_wait_s = kit.calls.wait_s - wait_at_start
+
+
+class Committer:
+    """The search's ``on_batch``: each batch's transaction in a thread, in order, at most one
+    pending (see the module docstring); the cancel flag is read at once, so a cancel still stops
+    the search after the batch in flight. A commit that fails (``LeaseLost``, the database) is
+    raised by the next batch or at the end, before anything later is written."""
+
+    def __init__(
+        self,
+        env: RunnerEnvironment,
+        claim: ClaimedJob,
+        tree: Tree,
+        progress: SearchProgress,
+        kit: JobKit,
+        result: RunResult,
+    ) -> None:
+        self.env, self.claim, self.tree, self.progress, self.kit, self.result = (
+            env, claim, tree, progress, kit, result
+        )  # fmt: skip
+        self.pending: asyncio.Task[bool] | None = None
+        self._watch = env.queries.cancel_watch(claim.id)
+
+    async def __aenter__(self) -> Committer:
+        self.cancel_requested = self._watch.__enter__()
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        try:
+            await self.wait()
+        finally:
+            self._watch.__exit__(None, None, None)
+
+    async def __call__(self, report: BatchReport) -> bool:
+        """Commit ``report``; whether to go on (no cancel requested)."""
+        tree, result = self.tree, self.result
+        write = BatchWrite(
+            report, len(tree), tree.best_value(), self.progress.elapsed_s, self.kit.calls.drain()
+        )
+        result.batches += 1
+        result.iterations_run += len(report.selected)
+        result.expanded_nodes += report.expanded
+        result.new_nodes += len(report.new_nodes)
+        await self.wait()
+        waited = time.perf_counter()
+        cancel_requested = self.cancel_requested()
+        result.db_wait_s += time.perf_counter() - waited
+        self.pending = asyncio.create_task(asyncio.to_thread(self._save, write))
+        return not cancel_requested
+
+    async def wait(self) -> None:
+        if self.pending is not None:
+            pending, self.pending = self.pending, None
+            waited = time.perf_counter()
+            try:
+                await pending
+            finally:
+                self.result.db_wait_s += time.perf_counter() - waited
+
+    def _save(self, write: BatchWrite) -> bool:
+        started = time.perf_counter()
+        try:
+            return self.env.lifecycle.save_batch(self.claim.id, self.claim.lease, write)
+        finally:
+            self.result.db_write_s += time.perf_counter() - started
 
 
 async def extract_job(

@@ -67,6 +67,31 @@ async def test_first_writer_wins_across_workers_with_their_own_connections(names
             await client.aclose()
 
 
+async def test_a_batch_keeps_its_order_in_one_round_trip_and_its_first_writer_wins(
+    redis_client: Redis, namespace: str
+) -> None:
+    cache = RedisPageCache(redis_client, namespace, "wm", "job", "job-1", 3600)
+    other = "http://localhost:7770/cart.html"
+    await cache.get_or_set(other, PAGE_B)
+    calls: list[str] = []
+    execute = redis_client.pipeline  # count the round trips: one pipeline for the whole batch
+
+    def counting(*args, **kwargs):
+        calls.append("pipeline")
+        return execute(*args, **kwargs)
+
+    redis_client.pipeline = counting  # type: ignore[method-assign]
+    try:
+        answers = await cache.get_or_set_many([(URL, PAGE_A), (other, PAGE_A), ("", PAGE_A), (URL, PAGE_B)])
+    finally:
+        redis_client.pipeline = execute  # type: ignore[method-assign]
+    # a new URL, a stored one, one that cannot be a key, and the first item's URL again
+    assert answers == [(PAGE_A, False), (PAGE_B, True), (PAGE_A, False), (PAGE_A, True)]
+    assert calls == ["pipeline"] and (cache.hits, cache.misses) == (2, 3)
+    assert await cache.get_many([URL, "http://localhost:7770/none.html", other]) == [PAGE_A, None, PAGE_B]
+    assert (cache.hits, cache.misses) == (2, 3)  # lookups count nothing
+
+
 async def test_urls_of_one_page_share_an_entry(redis_client: Redis, namespace: str) -> None:
     cache = RedisPageCache(redis_client, namespace, "wm", "job", 7, 600)
     assert await cache.get_or_set("HTTP://LOCALHOST:7770/electronics.html/#top", PAGE_A) == (PAGE_A, False)
@@ -162,11 +187,12 @@ async def test_closed_port_degrades_to_no_cache_with_one_warning(
         first = await cache.get_or_set(URL, PAGE_A)
         second = await cache.get_or_set(URL, PAGE_B)
         looked_up = await cache.get(URL)
+        batch = await cache.get_or_set_many([(URL, PAGE_A), (URL, PAGE_B)])
     await client.aclose()
     assert first == (PAGE_A, False)
     assert second == (PAGE_B, False)  # no cache: each branch keeps its own page
-    assert looked_up is None
-    assert (cache.hits, cache.misses, cache.errors) == (0, 2, 3)
+    assert looked_up is None and batch == [(PAGE_A, False), (PAGE_B, False)]
+    assert (cache.hits, cache.misses, cache.errors) == (0, 4, 4)
     warnings = [r for r in caplog.records if r.name == "common.cache" and r.levelno == logging.WARNING]
     assert len(warnings) == 1
     assert "unreachable" in warnings[0].getMessage()

@@ -37,10 +37,10 @@ from .site import (
 
 def test_a_broken_cache_degrades_to_no_cache(site):
     class FakeDownCache:
-        async def get(self, url):
+        async def get_many(self, urls):
             raise ConnectionError("redis down")
 
-        async def get_or_set(self, url, page):
+        async def get_or_set_many(self, items):
             raise ConnectionError("redis down")
 
     tree, _, progress, _ = run(drive(site, mcts_config(iterations=30, seed=0), cache=FakeDownCache()))

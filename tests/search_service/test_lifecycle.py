@@ -75,7 +75,7 @@ def test_a_newer_delivery_fences_off_the_old_one(sessions, site: Site) -> None:
         assert s.scalar(select(Node.visits).where(Node.job_id == job_id, Node.node_index == 0)) == 1
 
 
-def test_an_iteration_is_all_or_nothing(sessions, site: Site) -> None:
+def test_a_batch_is_all_or_nothing(sessions, site: Site) -> None:
     store = JobLifecycle(sessions)
     job_id = new_job(sessions, site)
     claim = store.claim(job_id, "w", max_attempts=5)
@@ -84,6 +84,8 @@ def test_an_iteration_is_all_or_nothing(sessions, site: Site) -> None:
     replay = one_iteration(store, claim, iteration=1)
     replay.report.new_nodes[0].id = 1
     replay.report.updated_nodes[0].visits = 99
+    # a write takes its rows when it is made (the search goes on changing the tree meanwhile)
+    replay = BatchWrite(replay.report, replay.node_count, replay.best_value, 1.0, replay.calls)
     with pytest.raises(Exception, match="uq_nodes_job_id_node_index"):
         store.save_batch(job_id, claim.lease, replay)
     with sessions() as s:

@@ -38,9 +38,10 @@ def test_sigkilled_worker_mid_batch_job_resumes_with_the_identical_tree(make_sta
     job_id = stack.submit(**task)["id"]
 
     assert script.held.wait(60), first.log()[-3000:]
-    mid = stack.job(job_id)
-    # batch 1 (the root) and batch 2 (its two children that are not a stop) are committed
-    assert (mid["status"], mid["iterations"], mid["attempts"]) == ("running", 3, 1)
+    # batch 1 (the root) and batch 2 (its two children that are not a stop) are committed; batch
+    # 2's commit runs beside batch 3's calls, so it may land a moment after the held call came
+    mid = stack.wait(job_id, until=lambda job: job["iterations"] == 3, timeout=20)
+    assert (mid["status"], mid["attempts"]) == ("running", 1)
     before_kill = tree_of(stack, job_id)
     assert len(before_kill) == mid["nodes"] > 1
 

@@ -43,7 +43,6 @@ from services.search.jobs.tables import (
     node_row,
 )
 from services.search.mcts import BatchReport, Tree
-from services.search.mcts import Node as TreeNode
 
 log = logging.getLogger(__name__)
 
@@ -99,11 +98,23 @@ class ClaimRefused:
 
 @dataclass
 class BatchWrite:
+    """One batch to commit. The nodes' rows are taken when it is made: the search goes on changing
+    the tree while the commit runs (``services.search.runner``)."""
+
     report: BatchReport
     node_count: int
     best_value: float
     search_time_s: float
     calls: list[CallRecord] = field(default_factory=list)
+    new_rows: list[dict[str, Any]] = field(init=False)
+    updated_rows: list[dict[str, Any]] = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.new_rows = [node_row("", n) for n in self.report.new_nodes]
+        self.updated_rows = [
+            {"id": n.id, **{name: getattr(n, name) for name in UPDATED_NODE_FIELDS}}
+            for n in self.report.updated_nodes
+        ]
 
 
 class JobLifecycle:
@@ -194,9 +205,9 @@ class JobLifecycle:
             cancel_requested = result.scalar_one_or_none()
             if cancel_requested is None:
                 raise LeaseLost(f"job {job_id}: lease {lease} lost before selection {report.iteration}")
-            if report.new_nodes:
-                session.execute(insert(Node), [node_row(job_id, n) for n in report.new_nodes])
-            _update_nodes(session, job_id, report.updated_nodes)
+            if write.new_rows:
+                session.execute(insert(Node), [{**row, "job_id": job_id} for row in write.new_rows])
+            _update_nodes(session, job_id, write.updated_rows)
             if report.notes:
                 _add_notes(session, job_id, report.notes)
             _add_calls(session, job_id, report.iteration, write.calls)
@@ -285,7 +296,7 @@ def _fenced(session: Session, job_id: str, lease: int) -> Job:
     return job
 
 
-def _update_nodes(session: Session, job_id: str, nodes: list[TreeNode]) -> None:
+def _update_nodes(session: Session, job_id: str, nodes: list[dict[str, Any]]) -> None:
     if not nodes:
         return
     table = Node.__table__
@@ -297,8 +308,8 @@ def _update_nodes(session: Session, job_id: str, nodes: list[TreeNode]) -> None:
     now = utcnow()
     params = []
     for node in nodes:
-        row = {f"b_{name}": getattr(node, name) for name in UPDATED_NODE_FIELDS}
-        row.update(b_job_id=job_id, b_node_index=node.id, b_updated_at=now)
+        row = {f"b_{name}": node[name] for name in UPDATED_NODE_FIELDS}
+        row.update(b_job_id=job_id, b_node_index=node["id"], b_updated_at=now)
         params.append(row)
     session.connection().execute(stmt, params)
 

@@ -6,11 +6,13 @@ of its own. An unknown job id is ``JobNotFound`` (a 404), never an empty answer.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from contextlib import ExitStack, contextmanager
 from itertools import groupby
 from typing import Any
 
-from sqlalchemy import Select, case, func, select
+from sqlalchemy import Connection, Engine, Select, case, func, select
+from sqlalchemy.exc import DBAPIError
 from sqlalchemy.orm import Session, sessionmaker
 
 from services.search.jobs.errors import JobNotFound
@@ -91,6 +93,31 @@ class JobQueries:
     def cancel_requested(self, job_id: str) -> bool:
         with self.sessions() as session:
             return bool(session.scalar(select(Job.cancel_requested).where(Job.id == job_id)))
+
+    @contextmanager
+    def cancel_watch(self, job_id: str) -> Iterator[Callable[[], bool]]:
+        """``requested()`` asks whether the job's cancel was requested, one query a time over one
+        connection held for the watch (a search asks after every batch: no pool checkout each time).
+        A connection the database dropped is opened again."""
+        engine: Engine = self.sessions.kw["bind"]
+        query = select(Job.cancel_requested).where(Job.id == job_id)
+        stack = ExitStack()
+
+        def connect() -> Connection:
+            return stack.enter_context(engine.connect().execution_options(isolation_level="AUTOCOMMIT"))
+
+        conn = connect()
+
+        def requested() -> bool:
+            nonlocal conn
+            try:
+                return bool(conn.scalar(query))
+            except DBAPIError:
+                conn = connect()
+                return bool(conn.scalar(query))
+
+        with stack:
+            yield requested
 
     def trajectories(self, job_id: str, kind: str | None = None) -> TrajectoryList:
         with self.sessions() as session:

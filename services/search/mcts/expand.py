@@ -88,8 +88,7 @@ async def expand(
     await _all(_propose(models, plan) for plan in plans)
     live = [plan for plan in plans if plan.candidates]
     await _all(predict_pages(models, cache, plan) for plan in live)
-    for plan in live:  # in pick order: the first page generated for a URL wins, whatever the timing
-        await through_cache(cache, plan)
+    await through_cache(cache, live)  # in pick order: the first page for a URL wins, whatever the timing
     await _all(_score(models, tree.objective, plan) for plan in live)
     for plan in live:
         _children(plan, config)

@@ -18,6 +18,7 @@ The failure contract has two levels:
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
@@ -147,12 +148,15 @@ class Scorer(Protocol):
 
 @runtime_checkable
 class PageCache(Protocol):
-    async def get(self, url: str) -> str | None:
-        """The page stored under ``url``, or None; a lookup changes nothing."""
+    """The URL cache, used a batch at a time (one round trip to Redis per call)."""
+
+    async def get_many(self, urls: Sequence[str]) -> list[str | None]:
+        """The page stored under each URL, or None; a lookup changes nothing."""
         ...
 
-    async def get_or_set(self, url: str, page: str) -> tuple[str, bool]:
-        """Store ``page`` under ``url`` unless one is there; return (page to use, hit)."""
+    async def get_or_set_many(self, items: Sequence[tuple[str, str]]) -> list[tuple[str, bool]]:
+        """For each ``(url, page)`` in order: store the page unless one is there (an earlier item
+        of the same URL counts); ``(page to use, hit)``."""
         ...
 
 

@@ -12,10 +12,11 @@ known before the page is generated, so for each action, in this order:
    reply is never continued. Otherwise ``finish_pages`` continues the same reply to the page.
 3. **One phase**: the world model writes the page and its URL in one call (``predict``).
 
-Generated pages then pass through the cache in pick order (``through_cache``): the first page
-generated for a URL is the page of that URL. A URL equal to the node's own (a tab switch or menu
-changing the page in place, a derived ``<url>#ws-...``) does not identify the new state, so it is
-never looked up or stored. A cache that fails is no cache: never a failed expansion.
+Generated pages then pass through the cache in pick order (``through_cache``, one call for the
+whole batch): the first page generated for a URL is the page of that URL. A URL equal to the
+node's own (a tab switch or menu changing the page in place, a derived ``<url>#ws-...``) does not
+identify the new state, so it is never looked up or stored. A cache that fails is no cache:
+never a failed expansion.
 """
 
 from __future__ import annotations
@@ -68,15 +69,19 @@ def _tab_url(state: NodeState, node: Node, index: int | None) -> str | None:
     return None
 
 
-async def lookup(cache: PageCache | None, node: Node, url: str) -> str | None:
-    """The cached page of ``url`` for a child of ``node``, or None."""
-    if cache is None or not url or same_page_url(url, node.url):
-        return None
+async def lookup(cache: PageCache | None, node: Node, urls: list[str]) -> list[str | None]:
+    """The cached page of each URL for a child of ``node``, or None (one call to the cache)."""
+    usable = [i for i, url in enumerate(urls) if url and not same_page_url(url, node.url)]
+    found: list[str | None] = [None] * len(urls)
+    if cache is None or not usable:
+        return found
     try:
-        page = await cache.get(url)
+        pages = await cache.get_many([urls[i] for i in usable])
     except Exception:  # a broken cache degrades to no cache
-        return None
-    return page if isinstance(page, str) and page.strip() else None
+        return found
+    for i, page in zip(usable, pages, strict=False):
+        found[i] = page if isinstance(page, str) and page.strip() else None
+    return found
 
 
 async def predict_pages(models: Models, cache: PageCache | None, plan: _Plan) -> None:
@@ -91,8 +96,9 @@ async def predict_pages(models: Models, cache: PageCache | None, plan: _Plan) ->
             slots[j] = Prediction(observation=node.observation, url=node.url)
         elif url := known_url(state, node, cand.action):
             known[j] = url
-            if page := await lookup(cache, node, url):
-                slots[j] = _from_cache(plan, page, url)
+    for (j, url), page in zip(known.items(), await lookup(cache, node, list(known.values())), strict=True):
+        if page:
+            slots[j] = _from_cache(plan, page, url)
     rest = [j for j in range(len(plan.candidates)) if j not in slots]
     if rest and models.url_first:
         await _two_phases(models, cache, plan, rest, known, slots)
@@ -114,6 +120,7 @@ async def _two_phases(
     ask = [j for j in rest if j not in known]  # a known URL that missed needs no guess
     guesses = await _call(models.predictor.predict_urls(state, _actions(plan, ask)), len(ask))
     drafts: dict[int, UrlGuess] = {j: UrlGuess(url=known[j], draft="") for j in rest if j in known}
+    open_guesses: dict[int, UrlGuess] = {}
     for j, guess in zip(ask, guesses, strict=True):
         if isinstance(guess, Exception) or not isinstance(guess, UrlGuess):
             slots[j] = _checked(plan, guess)
@@ -121,7 +128,11 @@ async def _two_phases(
         plan.usages.append(guess.usage)
         if guess.observation is not None:
             slots[j] = _checked(plan, Prediction(guess.observation, guess.url))
-        elif page := await lookup(cache, node, guess.url):
+        else:
+            open_guesses[j] = guess
+    pages = await lookup(cache, node, [g.url for g in open_guesses.values()])
+    for (j, guess), page in zip(open_guesses.items(), pages, strict=True):
+        if page:
             slots[j] = _from_cache(plan, page, guess.url)
         else:
             drafts[j] = guess
@@ -139,33 +150,38 @@ async def _two_phases(
                 plan.result.notes.append(page.note)
 
 
-async def through_cache(cache: PageCache | None, plan: _Plan) -> None:
-    """Every generated page through the cache, first writer wins (see the module docstring)."""
+async def through_cache(cache: PageCache | None, plans: list[_Plan]) -> None:
+    """Every generated page of the batch through the cache in pick order, one call for them all:
+    the first page written for a URL wins (see the module docstring)."""
     if cache is None:
         return
-    node, out = plan.pick.node, []
-    for cand, pred in zip(plan.candidates, plan.predictions, strict=True):
-        if (
-            isinstance(pred, Exception)
-            or pred.cached
-            or not pred.url
-            or _is_stop(cand.action)
-            or same_page_url(pred.url, node.url)
-        ):
-            out.append(pred)
-            continue
-        try:
-            page, hit = await cache.get_or_set(pred.url, pred.observation)
-        except Exception:  # a broken cache degrades to no cache, never to a failed expansion
-            page, hit = pred.observation, False
+    slots = [
+        (plan, j, pred)
+        for plan in plans
+        for j, (cand, pred) in enumerate(zip(plan.candidates, plan.predictions, strict=True))
+        if isinstance(pred, Prediction)
+        and not pred.cached
+        and pred.url
+        and not _is_stop(cand.action)
+        and not same_page_url(pred.url, plan.pick.node.url)
+    ]
+    if not slots:
+        return
+    items = [(pred.url, pred.observation) for _, _, pred in slots]
+    try:
+        answers = list(await cache.get_or_set_many(items))
+    except Exception:  # a broken cache degrades to no cache, never to a failed expansion
+        answers = [(page, False) for _, page in items]
+    if len(answers) != len(items):
+        answers = [(page, False) for _, page in items]
+    for (plan, j, pred), (page, hit) in zip(slots, answers, strict=True):
         if not isinstance(page, str) or not page.strip():
             page, hit = pred.observation, False
         if hit:
             plan.result.cache_hits += 1
         else:
             plan.result.cache_misses += 1
-        out.append(Prediction(observation=page, url=pred.url, usage=pred.usage))
-    plan.predictions = out
+        plan.predictions[j] = Prediction(observation=page, url=pred.url, usage=pred.usage)
 
 
 async def seed_with_start_page(cache: PageCache | None, root: Node) -> None:
@@ -179,7 +195,7 @@ async def seed_with_start_page(cache: PageCache | None, root: Node) -> None:
     if cache is None or not root.url:
         return
     with contextlib.suppress(Exception):  # a broken cache degrades to no cache
-        await cache.get_or_set(root.url, root.observation)
+        await cache.get_or_set_many([(root.url, root.observation)])
 
 
 def same_page_url(a: str, b: str) -> bool:
