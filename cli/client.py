@@ -476,10 +476,12 @@ def show(
             out.print(f"[red]error:[/] {job['error']}", highlight=False)
         out.print(
             f"progress:  {p['iterations']} iterations, {p['nodes']} nodes, best value {p['best_value']:.2f}, "
-            f"cache hits {p['cache_hits']} / misses {p['cache_misses']}, {p['trajectories']} trajectories, "
-            f"{p['search_time_s']:.1f} s searching",
+            f"cache hits {p['cache_hits']} / misses {p['cache_misses']} ({p['cache_saved']} calls saved), "
+            f"{p['trajectories']} trajectories, {p['search_time_s']:.1f} s searching",
             highlight=False,
         )
+        for note in job.get("notes") or []:
+            out.print(f"note:      {note}", highlight=False, markup=False)
         table = Table(
             "role",
             "calls",

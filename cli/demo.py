@@ -292,7 +292,11 @@ def print_summary(
         f"nodes expanded {sum(1 for n in tree if n['expanded'])}",
         highlight=False,
     )
-    out.print(f"page cache:      {p.cache_hits} hits, {p.cache_misses} misses", highlight=False)
+    out.print(
+        f"page cache:      {p.cache_hits} hits, {p.cache_misses} misses, "
+        f"{p.cache_saved} world-model calls saved",
+        highlight=False,
+    )
     out.print(
         f"tokens:          {cost.total_tokens:,} ({cost.prompt_tokens:,} prompt, "
         f"{cost.completion_tokens:,} completion) in {cost.model_calls} model calls"
