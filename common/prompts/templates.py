@@ -190,7 +190,12 @@ REWARD = PromptTemplate(
         "** Your Response **:"
     ),
     parts={
-        "step": ("<step-{index}>\n- REASON FOR ACTION: {reasoning}\n- ACTION: {action}\n</step-{index}>"),
+        "step": (
+            "<step-{index}>\n"
+            "- REASON FOR ACTION: {reasoning}\n"
+            "- ACTION: {action}\n"
+            "</step-{index}>"
+        ),
         "url_line": "\nURL: {url}",
     },
 )
