@@ -129,7 +129,7 @@ def _policy_spec(
 
 
 def _check_service(url: str, token: str | None) -> None:
-    from services.policy.client import PolicyClient
+    from services.client import PolicyClient
 
     async def probe() -> None:
         async with PolicyClient(url, token=token, timeout=10, retries=0) as client:

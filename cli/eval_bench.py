@@ -44,7 +44,7 @@ def _fail(console: Console, message: str, code: int) -> typer.Exit:
 def _model_failure(console: Console, what: str, exc: Exception) -> typer.Exit:
     """One line for a run that could not use its models: 2 misconfigured, 3 unreachable, 1 otherwise."""
     from common.llm import LLMError
-    from services._client import ServiceUnavailableError
+    from services.client import ServiceUnavailableError
 
     if isinstance(exc, ServiceUnavailableError):
         return _fail(console, f"{what}: a model service is unreachable: {exc}", 3)
@@ -200,7 +200,7 @@ async def _run_fidelity(
                 settings.reward.llm.model,
             )
         elif reward != "none":
-            from services.reward.client import RewardClient
+            from services.client import RewardClient
 
             client = await stack.enter_async_context(RewardClient(reward, token=settings.reward.auth_token))
             scorer, reward_name = MeteredScorer(RoleScorer(client.score), meter), reward
@@ -215,7 +215,7 @@ async def _run_fidelity(
                 )
             )
         elif world_model != "copy":
-            from services.world_model.client import WorldModelClient
+            from services.client import WorldModelClient
 
             client = await stack.enter_async_context(
                 WorldModelClient(world_model, token=settings.world_model.auth_token)

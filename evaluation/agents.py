@@ -22,8 +22,7 @@ from typing import Any, Protocol, TypeVar
 from common.llm import Generation, LLMBackend, LLMError, Message
 from common.schemas import HistoryStep, PolicyRequest, PolicyResponse, Usage
 from common.settings import PolicySettings
-from services._client import BadRequestError, ModelOutputError, ServiceError
-from services.policy.client import PolicyClient
+from services.client import BadRequestError, ModelOutputError, PolicyClient, ServiceError
 from services.policy.role import Policy
 from services.roles import RoleInputError
 

@@ -151,6 +151,9 @@ def app_from_env(role: str) -> FastAPI:
     return app_from_settings(role, getattr(Settings(), role))
 
 
+policy_app = partial(create_app, "policy")  # policy_app(Policy(...), settings)
+world_model_app = partial(create_app, "world_model")
+reward_app = partial(create_app, "reward")
 policy_from_env = partial(app_from_env, "policy")
 world_model_from_env = partial(app_from_env, "world_model")
 reward_from_env = partial(app_from_env, "reward")

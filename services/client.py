@@ -17,7 +17,7 @@ import httpx
 from pydantic import BaseModel, ValidationError
 
 from common.schemas import ErrorBody
-from services.verbs import Verb
+from services.verbs import ROLES, Verb
 
 
 class ServiceError(RuntimeError):
@@ -195,3 +195,28 @@ class InProcessClient:
 
     async def aclose(self) -> None:
         return None
+
+
+def _role_client(role: str) -> type[ServiceClient]:
+    """``ServiceClient`` with a method per verb of ``role`` (``propose(req)``, ``propose_batch(reqs)``
+    and so on), made from the verb table: the one client under the role's names."""
+
+    def methods(verb: Verb) -> dict[str, Any]:
+        async def one(self: ServiceClient, payload: BaseModel) -> Any:
+            return await self.call(verb, payload)
+
+        async def many(self: ServiceClient, payloads: Sequence[BaseModel]) -> list[Any]:
+            return await self.call_batch(verb, payloads)
+
+        return {verb.name: one, f"{verb.name}_batch": many}
+
+    namespace: dict[str, Any] = {"__doc__": f"The {ROLES[role].label} service's client."}
+    for verb in ROLES[role].verbs:
+        namespace.update(methods(verb))
+    name = "".join(part.title() for part in role.split("_")) + "Client"
+    return type(name, (ServiceClient,), namespace)
+
+
+PolicyClient = _role_client("policy")
+WorldModelClient = _role_client("world_model")
+RewardClient = _role_client("reward")

@@ -2,7 +2,7 @@
 before the job spec knew ``parallel`` keep one leaf per batch
 
 Revision ID: search_0001
-Revises: 0001
+Revises: eval_0001
 Create Date: 2026-12-15 12:00:00
 
 ``jobs.cache_saved`` counts the world-model calls (or their page halves) the URL cache made
@@ -21,7 +21,7 @@ from alembic import op
 from sqlalchemy.dialects import postgresql
 
 revision: str = "search_0001"
-down_revision: str | None = "0001"
+down_revision: str | None = "eval_0001"
 branch_labels: str | Sequence[str] | None = None
 depends_on: str | Sequence[str] | None = None
 

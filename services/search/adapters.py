@@ -159,12 +159,11 @@ async def _batch(
 
 
 class ServiceProposer:
-    """``Proposer`` over the policy's ``propose``, asking for the job's ``k`` candidates."""
+    """``Proposer`` over the policy's ``propose``."""
 
-    def __init__(self, client: Client, log: CallLog, k: int) -> None:
+    def __init__(self, client: Client, log: CallLog) -> None:
         self._client = client
         self._log = log
-        self._k = k
 
     async def propose(self, state: NodeState) -> Proposal:
         request = PolicyRequest(
@@ -172,7 +171,7 @@ class ServiceProposer:
             observation=state.observation,
             url=state.url,
             history=state.history,
-            k=self._k,
+            k=state.k,
             seed=state.seed,
         )
         response = await _one(self._log, self._client, PROPOSE, request, PROPOSE.role)
@@ -266,10 +265,10 @@ class ServiceReflector:
         return await _one(self._log, self._client, REFLECT, req, REFLECTION)
 
 
-def service_models(clients: dict[str, Client], log: CallLog, k: int, *, url_first: bool = False) -> Models:
+def service_models(clients: dict[str, Client], log: CallLog, *, url_first: bool = False) -> Models:
     """The search's models over the three roles' clients (``ServiceClient`` or ``InProcessClient``)."""
     return Models(
-        proposer=ServiceProposer(clients["policy"], log, k),
+        proposer=ServiceProposer(clients["policy"], log),
         predictor=ServicePredictor(clients["world_model"], log),
         scorer=ServiceScorer(clients["reward"], log),
         url_first=url_first,

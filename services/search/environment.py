@@ -96,7 +96,7 @@ def job_environment(
             url_first = spec.url_first if spec.url_first is not None else backend in URL_FIRST_BACKENDS
             async with opener(settings, claim, identity) as cache:
                 yield JobKit(
-                    models=service_models(by_role, calls, spec.k, url_first=url_first),
+                    models=service_models(by_role, calls, url_first=url_first),
                     cache=cache,
                     calls=calls,
                     reflector=ServiceReflector(by_role["reward"], calls),

@@ -117,8 +117,9 @@ async def search_job(
             for rerun in range(retries + 1):
                 try:
                     config = MCTSConfig.of(spec)
+                    task = (claim.objective, claim.start_observation, claim.start_url)
                     found = await search(
-                        tree, kit.models, config, kit.cache, progress=progress, on_batch=commit
+                        *task, kit.models, config, kit.cache, tree=tree, progress=progress, on_batch=commit
                     )
                     return found.stop_reason
                 except ModelOutage as outage:

@@ -202,8 +202,8 @@ def test_the_world_model_service_over_http_is_measured_like_the_role(
     from common.settings import WorldModelSettings
     from evaluation.models import Meter, MeteredPredictor, RolePredictor
     from example_site.scripted import world_model as scripted_world_model
-    from services.world_model.app import create_app
-    from services.world_model.client import WorldModelClient
+    from services.app import world_model_app as create_app
+    from services.client import WorldModelClient
     from services.world_model.role import WorldModel
     from tests.helpers.servers import running_server
 

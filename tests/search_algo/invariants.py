@@ -81,7 +81,18 @@ async def drive(site, config, models=None, cache=None, check=True, tree=None, st
         return True
 
     progress = SearchProgress(iterations=start, nodes=len(tree))
-    result = await search(tree, models, config, cache, progress=progress, on_batch=on_batch)
+    root = tree.root
+    result = await search(
+        OBJECTIVE,
+        root.observation,
+        root.url,
+        models,
+        config,
+        cache,
+        tree=tree,
+        progress=progress,
+        on_batch=on_batch,
+    )
     return tree, result.stop_reason, result.progress, result.reports
 
 

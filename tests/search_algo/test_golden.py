@@ -13,7 +13,7 @@ from services.client import InProcessClient
 from services.policy.role import Policy
 from services.reward.role import Reward
 from services.search.adapters import CallLog, service_models
-from services.search.mcts import Tree, search
+from services.search.mcts import search
 from services.world_model.role import WorldModel
 
 from .golden import canonical, load_golden
@@ -29,11 +29,10 @@ def example_search(url_first=False, log=None, **knobs):
         "reward": Reward(ScriptedBackend(replies.reward), RewardSettings()),
     }
     clients = {role: InProcessClient(obj) for role, obj in roles.items()}
-    models = service_models(clients, log or CallLog(), knobs.pop("k", 3), url_first=url_first)
+    models = service_models(clients, log or CallLog(), url_first=url_first)
     cache = MemoryPageCache(world_model_id="scripted/example-site-world_model", job_id="golden")
     config = mcts_config(**knobs)
-    tree = Tree.new(site.task.intent, page.text, site.task.start_url)
-    return asyncio.run(search(tree, models, config, cache))
+    return asyncio.run(search(site.task.intent, page.text, site.task.start_url, models, config, cache))
 
 
 def test_the_example_task_at_seed_0_builds_the_golden_tree():

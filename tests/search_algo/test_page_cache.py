@@ -112,7 +112,9 @@ def test_a_go_back_to_the_start_url_gets_the_real_start_page(site):
     here = Site(site.pages, edges)
     result = asyncio.run(
         search(
-            Tree.new(OBJECTIVE, here.root.observation, here.root.url),
+            OBJECTIVE,
+            here.root.observation,
+            here.root.url,
             scripted_models(here),
             mcts_config(iterations=6, seed=0),
             page_cache(),

@@ -53,7 +53,9 @@ def searched(site, config, models=None, tree=None, progress=None, snapshots=None
 
     tree_ = tree or new_tree(site)
     cache = cache or page_cache()
-    return run(search(tree_, models or models_of(site), config, cache, progress=progress, on_batch=on_batch))
+    task = (OBJECTIVE, site.root.observation, site.root.url)
+    models = models or models_of(site)
+    return run(search(*task, models, config, cache, tree=tree_, progress=progress, on_batch=on_batch))
 
 
 def shape(tree: Tree) -> list[tuple]:
@@ -92,7 +94,10 @@ def test_a_batch_sends_its_leaves_calls_together_and_keeps_the_invariants(site):
         check_tree(tree, config, selections)
         return True
 
-    result = run(search(tree, models_of(site, predictor), config, page_cache(), on_batch=on_batch))
+    task = (OBJECTIVE, site.root.observation, site.root.url)
+    result = run(
+        search(*task, models_of(site, predictor), config, page_cache(), tree=tree, on_batch=on_batch)
+    )
     assert result.stop_reason in (StopReason.ITERATIONS, StopReason.EXHAUSTED)
     assert predictor.most_in_flight >= 3  # the three children of the root were predicted at once
     assert any(len(r.selected) == 4 for r in result.reports)

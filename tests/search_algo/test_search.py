@@ -162,8 +162,6 @@ def test_a_policy_answering_nonsense_marks_the_node_instead_of_crashing(site):
         assert tree.root.unexpandable_reason == reason and stop == StopReason.EXHAUSTED
 
 
-
-
 def test_a_raising_policy_marks_the_node_and_the_search_continues_elsewhere(site):
     class FakeFlakyPolicy(ScriptedProposer):
         async def propose(self, state):
@@ -304,10 +302,6 @@ def test_a_resumed_tree_continues_exactly_like_an_uninterrupted_one(site):
     assert resumed.to_dict() == whole.to_dict()
 
 
-
-
-
-
 def test_max_depth_makes_leaves_and_ends_the_search_with_max_depth(site):
     config = mcts_config(iterations=100, max_depth=2, seed=0)
     tree, reason, *_ = run(drive(site, config))
@@ -345,10 +339,8 @@ def test_check_budget_order_and_each_reason():
 
 
 def test_the_loop_stops_at_the_wall_time_and_when_the_hook_says_so(site):
-    def new_tree():
-        return Tree.new(OBJECTIVE, site.root.observation, site.root.url)
-
-    result = run(search(new_tree(), scripted_models(site), mcts_config(wall_time_s=1e-9), page_cache()))
+    task = (OBJECTIVE, site.root.observation, site.root.url)
+    result = run(search(*task, scripted_models(site), mcts_config(wall_time_s=1e-9), page_cache()))
     assert result.stop_reason == StopReason.WALL_TIME and result.progress.iterations == 0
 
     seen = []
@@ -358,7 +350,7 @@ def test_the_loop_stops_at_the_wall_time_and_when_the_hook_says_so(site):
         return len(seen) < 2  # a cancel requested during the second batch
 
     config = mcts_config(iterations=20)
-    result = run(search(new_tree(), scripted_models(site), config, page_cache(), on_batch=on_batch))
+    result = run(search(*task, scripted_models(site), config, page_cache(), on_batch=on_batch))
     assert result.stop_reason == StopReason.CANCELLED and seen == [0, 1] and result.progress.iterations == 2
 
 
@@ -401,9 +393,3 @@ def test_the_search_config_is_the_job_specs_view_and_the_spec_holds_the_bounds()
     with pytest.raises(ValidationError, match="max_depth"):
         SearchSettings(max_depth=0)  # a default out of bounds is refused when the settings load
     assert JobSpec(wall_time_s=3).wall_time_s == 3  # an int is a fine float
-
-
-
-
-
-

@@ -67,7 +67,9 @@ def searched(site):
     """A real search on the scripted site: two valuable branches and their failed siblings."""
     result = run(
         search(
-            Tree.new(OBJECTIVE, site.root.observation, site.root.url),
+            OBJECTIVE,
+            site.root.observation,
+            site.root.url,
             scripted_models(site),
             mcts_config(iterations=30, seed=0),
             page_cache(),

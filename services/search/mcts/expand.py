@@ -84,7 +84,7 @@ async def expand(
     tree: Tree, picks: list[Pick], config: MCTSConfig, models: Models, cache: PageCache | None
 ) -> list[Expansion]:
     """The batch's expansions, in pick order; the tree is not changed."""
-    plans = [_Plan(p, node_state(tree, p.node, p.seed)) for p in picks]
+    plans = [_Plan(p, node_state(tree, p.node, p.seed, config.k)) for p in picks]
     await _all(_propose(models, plan) for plan in plans)
     live = [plan for plan in plans if plan.candidates]
     await _all(predict_pages(models, cache, plan) for plan in live)
@@ -211,7 +211,7 @@ def _children(plan: _Plan, config: MCTSConfig) -> None:
 # --- helpers --------------------------------------------------------------------------------------
 
 
-def node_state(tree: Tree, node: Node, seed: int | None) -> NodeState:
+def node_state(tree: Tree, node: Node, seed: int | None, k: int) -> NodeState:
     return NodeState(
         objective=tree.objective,
         observation=node.observation,
@@ -220,6 +220,7 @@ def node_state(tree: Tree, node: Node, seed: int | None) -> NodeState:
         url_history=tree.url_history(node.id),
         node_id=node.id,
         depth=node.depth,
+        k=k,
         seed=seed,
     )
 

@@ -22,6 +22,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
+from common.job_spec import JobSpec
 from common.schemas import Candidate, HistoryStep, Usage
 
 
@@ -49,9 +50,10 @@ class NodeState:
 
     ``history`` holds the steps from the root to this node (each step: the page *before* the
     action, the reasoning and the action). ``url_history`` holds the URLs of the pages before this
-    one, oldest first, so a world model can answer ``go_back``. ``seed`` comes from the
-    iteration's generator so that deterministic backends give the same answers when a job is
-    resumed. How many candidates to propose is the proposer's business (the job spec's ``k``).
+    one, oldest first, so a world model can answer ``go_back``. ``k`` is how many distinct
+    candidates to propose (the job spec's, passed through: the search does not use it); ``seed``
+    comes from the selection's generator so that deterministic backends give the same answers
+    when a job is resumed.
     """
 
     objective: str
@@ -61,6 +63,7 @@ class NodeState:
     url_history: list[str] = field(default_factory=list)
     node_id: int = 0
     depth: int = 0
+    k: int = field(default=JobSpec().k)
     seed: int | None = None
 
 

@@ -55,19 +55,24 @@ OnBatch = Callable[[BatchReport], Awaitable[bool]]
 
 
 async def search(
-    tree: Tree,
+    objective: str,
+    root_page: str,
+    root_url: str,
     models: Models,
     config: MCTSConfig,
     cache: PageCache | None,
     *,
+    tree: Tree | None = None,
     progress: SearchProgress | None = None,
     on_batch: OnBatch | None = None,
 ) -> SearchResult:
-    """Search from ``tree`` (a new one, or one resumed with its ``progress``) until a stop reason.
+    """Search the task until a stop reason, from a new tree or from ``tree`` (a resumed one of the
+    task) with its ``progress`` so far.
 
     ``on_batch(report)`` runs after each batch; it answers whether to go on (False: cancelled).
     A ``ModelOutage`` or ``ModelRefused`` propagates with the tree as it was before that batch.
     """
+    tree = tree or Tree.new(objective, root_page, root_url)
     progress = progress or SearchProgress(nodes=len(tree))
     base, started = progress.elapsed_s, time.monotonic()
     reports: list[BatchReport] = []
