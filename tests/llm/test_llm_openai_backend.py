@@ -166,20 +166,22 @@ async def test_build_backend_reads_openai_settings(scripted_echo_app, messages) 
     assert generation.texts == ["seed=3 temperature=1.0 choice=0 of 1"]
 
 
-async def test_continuing_a_reply_sends_vllms_chat_extras(echo_app, messages) -> None:
-    recorder = FaultInjectingApp(echo_app)
+async def test_continuing_a_reply_sends_vllms_chat_extras(messages) -> None:
     draft = {
         "role": "assistant",
         "content": "URL: http://a/cart\nIn summary, the next web page observation is",
     }
+    app = create_app(ScriptedBackend([draft["content"] + " ```[1] link 'Cart'```"], model="echo"), "echo")
+    recorder = FaultInjectingApp(app)
     with running_server(recorder) as url:
         backend = client(url)
-        await backend.generate([*messages, draft], continue_final_message=True)
+        continued = await backend.generate([*messages, draft], continue_final_message=True)
         await backend.generate(messages)
         with pytest.raises(LLMRequestError, match="assistant message last"):
             await backend.generate(messages, continue_final_message=True)
         await backend.aclose()
-    continued, plain = recorder.bodies
-    assert (continued["continue_final_message"], continued["add_generation_prompt"]) == (True, False)
-    assert continued["messages"][-1] == draft
+    sent, plain = recorder.bodies
+    assert (sent["continue_final_message"], sent["add_generation_prompt"]) == (True, False)
+    assert sent["messages"][-1] == draft
     assert "continue_final_message" not in plain and "add_generation_prompt" not in plain
+    assert continued.texts == [" ```[1] link 'Cart'```"]  # the continuation only
