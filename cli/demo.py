@@ -45,6 +45,7 @@ from example_site import Site, load_site
 from services.app import app_from_settings
 from services.local_server import LocalServer
 from services.search.environment import RunnerEnvironment, job_environment, memory_page_cache
+from services.search.inspector import InspectorQueries, standalone_html
 from services.search.jobs import JobService
 from services.search.runner import run_job
 from services.search.schemas import JobCreate
@@ -254,7 +255,9 @@ def nested_tree(nodes: list[dict[str, Any]]) -> dict[str, Any]:
     return root
 
 
-def write_outputs(service: JobService, job_id: str, out_dir: Path, models: str) -> tuple[Path, Path, int]:
+def write_outputs(
+    service: JobService, job_id: str, out_dir: Path, models: str
+) -> tuple[Path, Path, int, Path]:
     job = service.get(job_id)
     tree = service.tree(job_id).model_dump()
     tree_path = out_dir / "tree.json"
@@ -273,11 +276,13 @@ def write_outputs(service: JobService, job_id: str, out_dir: Path, models: str) 
             if line.strip():
                 f.write(line if line.endswith("\n") else line + "\n")
                 count += 1
-    return tree_path, sft_path, count
+    page_path = out_dir / "inspector.html"
+    page_path.write_text(standalone_html(InspectorQueries(service), job_id), encoding="utf-8")
+    return tree_path, sft_path, count, page_path
 
 
 def print_summary(
-    service: JobService, job_id: str, site: Site, files: tuple[Path, Path, int], db: Path
+    service: JobService, job_id: str, site: Site, files: tuple[Path, Path, int, Path], db: Path
 ) -> None:
     job = service.get(job_id)
     tree = service.tree(job_id).model_dump()["nodes"]
@@ -314,9 +319,14 @@ def print_summary(
             f"(expected {site.task.answer!r})",
             highlight=False,
         )
-    tree_path, sft_path, samples = files
+    tree_path, sft_path, samples, page_path = files
     out.rule("files")
     out.print(f"tree (JSON):      {tree_path.resolve()}", highlight=False, markup=False)
+    out.print(
+        f"tree (web page):  {page_path.resolve()} (open it in a browser; no server needed)",
+        highlight=False,
+        markup=False,
+    )
     out.print(
         f"SFT data (JSONL): {sft_path.resolve()} ({samples} chat samples)", highlight=False, markup=False
     )

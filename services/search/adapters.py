@@ -45,6 +45,9 @@ from services.seeds import child_seed
 from services.verbs import PREDICT, PREDICT_URL, PROPOSE, REFLECT, SCORE, Verb
 
 REFLECTION = "reflection"  # the call-log role of a reflection (served by the reward service)
+# what a call was about: the node whose expansion it served, and the candidate action it
+# predicted or scored (None for the policy's call on the node)
+About = tuple[int | None, str | None]
 T = TypeVar("T")
 
 
@@ -99,43 +102,67 @@ class CallLog:
             if self._in_flight == 0:
                 self.wait_s += time.perf_counter() - self._since
 
-    def ok(self, role: str, usage: Usage, latency_s: float, phase: str | None = None) -> None:
+    def ok(
+        self, role: str, usage: Usage, latency_s: float, phase: str | None = None, about: About = (None, None)
+    ) -> None:
+        """``about``: the expanded node the call served, and the candidate it predicted or scored."""
         tokens = (usage.prompt_tokens, usage.completion_tokens)
-        self._records.append(CallRecord(role, CallOutcome.OK, *tokens, latency_s, phase=phase))
+        node, action = about
+        self._records.append(
+            CallRecord(role, CallOutcome.OK, *tokens, latency_s, phase=phase, node=node, action=action)
+        )
 
-    def failed(self, role: str, exc: BaseException, latency_s: float, phase: str | None = None) -> None:
+    def failed(
+        self,
+        role: str,
+        exc: BaseException,
+        latency_s: float,
+        phase: str | None = None,
+        about: About = (None, None),
+    ) -> None:
         usage = getattr(exc, "usage", None) or Usage()
         message = f"{type(exc).__name__}: {exc}"[:2000]
         tokens = (usage.prompt_tokens, usage.completion_tokens)
-        self._records.append(CallRecord(role, outcome_of(exc), *tokens, latency_s, message, phase))
+        node, action = about
+        self._records.append(
+            CallRecord(role, outcome_of(exc), *tokens, latency_s, message, phase, node=node, action=action)
+        )
 
     def drain(self) -> list[CallRecord]:
         records, self._records = self._records, []
         return records
 
 
-async def _one(log: CallLog, client: Client, verb: Verb, request: BaseModel, role: str) -> Any:
-    """One call, logged; a failure is raised (as ``contract_error`` says)."""
+async def _one(
+    log: CallLog, client: Client, verb: Verb, request: BaseModel, role: str, node: int | None = None
+) -> Any:
+    """One call, logged (``node``: the node it expands); a failure is raised (as ``contract_error`` says)."""
     started = time.perf_counter()
     try:
         response, elapsed = await log.timed(client.call(verb, request))
     except Exception as exc:
-        log.failed(role, exc, time.perf_counter() - started)
+        log.failed(role, exc, time.perf_counter() - started, about=(node, None))
         raised = contract_error(verb.role, exc)
         if raised is exc:
             raise
         raise raised from exc
-    log.ok(role, response.usage, response.usage.latency_s or elapsed)
+    log.ok(role, response.usage, response.usage.latency_s or elapsed, about=(node, None))
     return response
 
 
 async def _batch(
-    log: CallLog, client: Client, verb: Verb, requests: list[Any], phase: str | list[str] | None = None
+    log: CallLog,
+    client: Client,
+    verb: Verb,
+    requests: list[Any],
+    phase: str | list[str] | None = None,
+    about: list[About] | None = None,
 ) -> list[Any]:
-    """One batch, one logged call per item (with the item's ``phase``); a failure of the whole
-    request fails every item, and an outage or refusal of the service is raised."""
+    """One batch, one logged call per item (with the item's ``phase`` and ``about``); a failure of
+    the whole request fails every item, and an outage or refusal of the service is raised."""
     role = verb.role
     phases = phase if isinstance(phase, list) else [phase] * len(requests)
+    subjects = about or [(None, None)] * len(requests)
     started = time.perf_counter()
     try:
         results, elapsed = await log.timed(client.call_batch(verb, requests))
@@ -144,17 +171,17 @@ async def _batch(
             raise ValueError(f"{role}: {len(results)} results for {len(requests)} requests")
     except Exception as exc:  # the whole request failed: every item failed with it
         elapsed = time.perf_counter() - started
-        for item_phase in phases:
-            log.failed(role, exc, elapsed, item_phase)
+        for item_phase, subject in zip(phases, subjects, strict=True):
+            log.failed(role, exc, elapsed, item_phase, subject)
         raised = contract_error(role, exc)
         if raised is not exc:
             raise raised from exc
         return [exc] * len(requests)
-    for result, item_phase in zip(results, phases, strict=True):
+    for result, item_phase, subject in zip(results, phases, subjects, strict=True):
         if isinstance(result, Exception):
-            log.failed(role, result, elapsed, item_phase)
+            log.failed(role, result, elapsed, item_phase, subject)
         else:
-            log.ok(role, result.usage, result.usage.latency_s or elapsed, item_phase)
+            log.ok(role, result.usage, result.usage.latency_s or elapsed, item_phase, subject)
     return results
 
 
@@ -174,7 +201,7 @@ class ServiceProposer:
             k=state.k,
             seed=state.seed,
         )
-        response = await _one(self._log, self._client, PROPOSE, request, PROPOSE.role)
+        response = await _one(self._log, self._client, PROPOSE, request, PROPOSE.role, state.node_id)
         error = response.shortfall.reason or None if response.shortfall else None
         return Proposal(candidates=list(response.candidates), usage=response.usage, error=error)
 
@@ -188,11 +215,13 @@ class ServicePredictor:
         self._log = log
 
     async def predict(self, state: NodeState, actions: list[str]) -> list[Prediction | Exception]:
-        results = await _batch(self._log, self._client, PREDICT, _requests(state, actions), "full")
+        requests = _requests(state, actions)
+        results = await _batch(self._log, self._client, PREDICT, requests, "full", _about(state, actions))
         return [_prediction(r) for r in results]
 
     async def predict_urls(self, state: NodeState, actions: list[str]) -> list[UrlGuess | Exception]:
-        results = await _batch(self._log, self._client, PREDICT_URL, _requests(state, actions), "url")
+        requests = _requests(state, actions)
+        results = await _batch(self._log, self._client, PREDICT_URL, requests, "url", _about(state, actions))
         return [
             r if isinstance(r, Exception) else UrlGuess(r.url, r.draft, r.usage, r.observation)
             for r in results
@@ -206,7 +235,7 @@ class ServicePredictor:
             for r, g in zip(_requests(state, actions), guesses, strict=True)
         ]
         phases = ["page" if g.draft else "full" for g in guesses]  # a known URL's page: from scratch
-        results = await _batch(self._log, self._client, PREDICT, requests, phases)
+        results = await _batch(self._log, self._client, PREDICT, requests, phases, _about(state, actions))
         return [_prediction(r) for r in results]
 
 
@@ -222,6 +251,10 @@ def _requests(state: NodeState, actions: list[str]) -> list[WorldModelRequest]:
         )
         for j, action in enumerate(actions)
     ]
+
+
+def _about(state: NodeState, actions: list[str]) -> list[About]:
+    return [(state.node_id, action) for action in actions]
 
 
 def _prediction(result: Any) -> Prediction | Exception:
@@ -248,7 +281,8 @@ class ServiceScorer:
             )
             for item in items
         ]
-        results = await _batch(self._log, self._client, SCORE, requests)
+        about = [(item.parent_id, item.trajectory[-1].action if item.trajectory else None) for item in items]
+        results = await _batch(self._log, self._client, SCORE, requests, about=about)
         return [
             r if isinstance(r, Exception) else Score(r.score, r.reason, r.value, r.usage) for r in results
         ]

@@ -139,6 +139,9 @@ class TreeNode(FromRow):
     terminal_reason: str | None
     expanded: bool
     unexpandable_reason: str | None
+    page_cache: str | None = Field(
+        default=None, description="hit: the page came from the URL cache; miss: it was stored there"
+    )
 
 
 class TreeView(BaseModel):

@@ -14,7 +14,7 @@ from common.db import make_engine, session_factory
 from common.settings import Settings
 from evaluation.api import evaluation_router
 from services.http import BodySizeLimitMiddleware, MetricsMiddleware, ServiceMetrics, install_error_handlers
-from services.search.api import jobs, ops, results
+from services.search.api import inspector, jobs, ops, results
 from services.search.api.deps import JobCounters, require_token
 from services.search.api.errors import install_job_errors
 from services.search.celery_app import enqueue_job, make_celery
@@ -37,7 +37,7 @@ def create_app(settings: Settings, service: JobService | None = None) -> FastAPI
     app.state.counters = JobCounters(metrics)
     install_error_handlers(app, metrics)
     install_job_errors(app)
-    for router in (ops.router, jobs.router, results.router):
+    for router in (ops.router, jobs.router, results.router, inspector.router):
         app.include_router(router)
     app.include_router(evaluation_router(service.sessions), dependencies=[Depends(require_token)])
     app.add_middleware(BodySizeLimitMiddleware, max_bytes=settings.search.max_request_bytes)

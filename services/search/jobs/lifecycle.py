@@ -43,6 +43,7 @@ from services.search.jobs.tables import (
     node_row,
 )
 from services.search.mcts import BatchReport, Tree
+from services.search.mcts import Node as TreeNode
 
 log = logging.getLogger(__name__)
 
@@ -62,6 +63,22 @@ class CallRecord:
     latency_s: float = 0.0
     error: str | None = None
     phase: str | None = None  # world model: full, url or page (see services.search.mcts.pages)
+    node: int | None = None  # the node whose expansion the call served
+    action: str | None = None  # world model, reward: the candidate it predicted or scored
+
+
+def attribute_calls(calls: list[CallRecord], new_nodes: list[TreeNode]) -> list[int | None]:
+    """The node each call concerns (``model_calls.node_index``), for the inspector's per-node cost.
+
+    The policy's call belongs to the node it expanded; a world-model or reward call to the child
+    made from its candidate (a node's candidates are distinct canonical actions, so the pair names
+    the child). A call whose child is not among ``new_nodes`` (an expansion an outage stopped, and
+    that was rerun with other candidates) stays the job's alone (None).
+    """
+    children = {(n.parent_id, n.action): n.id for n in new_nodes}
+    return [
+        c.node if c.node is None or c.action is None else children.get((c.node, c.action)) for c in calls
+    ]
 
 
 @dataclass
@@ -108,9 +125,11 @@ class BatchWrite:
     calls: list[CallRecord] = field(default_factory=list)
     new_rows: list[dict[str, Any]] = field(init=False)
     updated_rows: list[dict[str, Any]] = field(init=False)
+    call_nodes: list[int | None] = field(init=False)  # the node each call concerns
 
     def __post_init__(self) -> None:
         self.new_rows = [node_row("", n) for n in self.report.new_nodes]
+        self.call_nodes = attribute_calls(self.calls, self.report.new_nodes)
         self.updated_rows = [
             {"id": n.id, **{name: getattr(n, name) for name in UPDATED_NODE_FIELDS}}
             for n in self.report.updated_nodes
@@ -210,7 +229,7 @@ class JobLifecycle:
             _update_nodes(session, job_id, write.updated_rows)
             if report.notes:
                 _add_notes(session, job_id, report.notes)
-            _add_calls(session, job_id, report.iteration, write.calls)
+            _add_calls(session, job_id, report.iteration, write.calls, write.call_nodes)
         return bool(cancel_requested)
 
     def finish(
@@ -314,7 +333,14 @@ def _update_nodes(session: Session, job_id: str, nodes: list[dict[str, Any]]) ->
     session.connection().execute(stmt, params)
 
 
-def _add_calls(session: Session, job_id: str, iteration: int | None, calls: list[CallRecord]) -> None:
+def _add_calls(
+    session: Session,
+    job_id: str,
+    iteration: int | None,
+    calls: list[CallRecord],
+    nodes: list[int | None] | None = None,
+) -> None:
+    nodes = nodes or [None] * len(calls)
     if calls:
         session.execute(
             insert(ModelCall),
@@ -329,7 +355,8 @@ def _add_calls(session: Session, job_id: str, iteration: int | None, calls: list
                     "outcome": c.outcome.value,
                     "error": c.error,
                     "phase": c.phase,
+                    "node_index": node,
                 }
-                for c in calls
+                for c, node in zip(calls, nodes, strict=True)
             ],
         )

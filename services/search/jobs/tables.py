@@ -135,6 +135,7 @@ class Node(Base):
     terminal_reason: Mapped[str | None] = mapped_column(String(64))
     expanded: Mapped[bool] = mapped_column(Boolean, default=False)
     unexpandable_reason: Mapped[str | None] = mapped_column(Text)
+    page_cache: Mapped[str | None] = mapped_column(String(8))  # "hit" | "miss" | null: not consulted
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
     updated_at: Mapped[datetime] = mapped_column(default=utcnow, onupdate=utcnow)
 
@@ -178,11 +179,15 @@ class ModelCall(Base):
     __table_args__ = (
         CheckConstraint(_in("outcome", [o.value for o in CallOutcome]), name="outcome"),
         Index("ix_model_calls_job_id_role", "job_id", "role"),
+        Index("ix_model_calls_job_id_node_index", "job_id", "node_index"),
     )
 
     id: Mapped[int] = mapped_column(BigIntPK, primary_key=True, autoincrement=True)
     job_id: Mapped[str] = mapped_column(String(36), ForeignKey("jobs.id", ondelete="CASCADE"))
     iteration: Mapped[int | None] = mapped_column(Integer)
+    # the node the call concerns (policy: the expanded node; world model, reward: the child);
+    # null for extraction's reflections
+    node_index: Mapped[int | None] = mapped_column(Integer)
     role: Mapped[str] = mapped_column(String(32))
     prompt_tokens: Mapped[int] = mapped_column(Integer, default=0)
     completion_tokens: Mapped[int] = mapped_column(Integer, default=0)
@@ -198,7 +203,7 @@ class ModelCall(Base):
 
 _NODE_FIELDS = (
     "action", "reasoning", "observation", "url", "score", "reason", "reward_value", "value", "visits",
-    "terminal", "terminal_reason", "expanded", "unexpandable_reason",
+    "terminal", "terminal_reason", "expanded", "unexpandable_reason", "page_cache",
 )  # fmt: skip
 # What backpropagation and expansion change on a node that is already stored (pages never change).
 UPDATED_NODE_FIELDS = ("value", "visits", "terminal", "terminal_reason", "expanded", "unexpandable_reason")

@@ -150,6 +150,7 @@ async def _score(models: Models, objective: str, plan: _Plan) -> None:
             pred.observation,
             pred.url,
             child_seed(seed, j),
+            parent_id=node.id,
         )
         for j, (cand, pred) in enumerate(zip(plan.candidates, plan.predictions, strict=True))
         if isinstance(pred, Prediction)
@@ -188,7 +189,7 @@ def _children(plan: _Plan, config: MCTSConfig) -> None:
         fields: dict[str, Any] = {"action": cand.action, "reasoning": cand.reasoning}
         outcome: Outcome = pred if isinstance(pred, Exception) else next(scores)
         if isinstance(pred, Prediction):
-            fields.update(observation=pred.observation, url=pred.url)
+            fields.update(observation=pred.observation, url=pred.url, page_cache=pred.page_cache)
         if isinstance(outcome, Exception):
             role = "world model" if outcome is pred else "reward model"
             reason = f"{role} failed: {_describe(outcome)}"

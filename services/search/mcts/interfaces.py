@@ -85,6 +85,9 @@ class Prediction:
     usage: Usage = field(default_factory=Usage)
     cached: bool = False
     note: str = ""  # the predictor had to work around something (a draft it could not continue)
+    # set by the search, not the model: "hit" when the page came from the URL cache, "miss" when
+    # this prediction became the cached page, None when the cache was not consulted
+    page_cache: str | None = None
 
 
 @dataclass
@@ -105,6 +108,7 @@ class ScoreInput:
     observation: str
     url: str = ""
     seed: int | None = None
+    parent_id: int | None = None  # the expanded node (the call log names the child by it)
 
 
 @dataclass

@@ -181,7 +181,9 @@ async def through_cache(cache: PageCache | None, plans: list[_Plan]) -> None:
             plan.result.cache_hits += 1
         else:
             plan.result.cache_misses += 1
-        plan.predictions[j] = Prediction(observation=page, url=pred.url, usage=pred.usage)
+        plan.predictions[j] = Prediction(
+            observation=page, url=pred.url, usage=pred.usage, page_cache="hit" if hit else "miss"
+        )
 
 
 async def seed_with_start_page(cache: PageCache | None, root: Node) -> None:
@@ -211,7 +213,7 @@ def same_page_url(a: str, b: str) -> bool:
 def _from_cache(plan: _Plan, page: str, url: str) -> Prediction:
     plan.result.cache_hits += 1
     plan.result.cache_saved += 1
-    return Prediction(observation=page, url=url, cached=True)
+    return Prediction(observation=page, url=url, cached=True, page_cache="hit")
 
 
 def _actions(plan: _Plan, indexes: list[int]) -> list[str]:

@@ -49,6 +49,7 @@ class Node:
     terminal_reason: str | None = None
     expanded: bool = False
     unexpandable_reason: str | None = None
+    page_cache: str | None = None  # "hit" | "miss" | None, as ``Prediction.page_cache``
     children: list[int] = field(default_factory=list)
 
     @property
