@@ -22,6 +22,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from common.settings import Settings
+from services.search.inspector.best import best_line, best_valuable
 from services.search.schemas import SearchOptions
 from services.search.tasks_io import ConfigRejection, TaskFileError, config_jobs, parse_task_file
 
@@ -300,33 +301,15 @@ def _report_finished(jobs: list[dict[str, Any]]) -> None:
 # --- best trajectory -----------------------------------------------------------------------------
 
 
-def best_path(nodes: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """The principal line of a tree: from the root, the highest-valued child each step (ties: more visits).
-
-    Failed children (``terminal_reason == "failed"``) are never part of it.
-    """
-    children: dict[int | None, list[dict[str, Any]]] = {}
-    for node in nodes:
-        children.setdefault(node["parent_id"], []).append(node)
-    roots = children.get(None, [])
-    path: list[dict[str, Any]] = []
-    current = roots[0] if roots else None
-    while current is not None:
-        path.append(current)
-        options = [c for c in children.get(current["id"], []) if c.get("terminal_reason") != "failed"]
-        current = max(options, key=lambda c: (c["value"], c["visits"], -c["id"]), default=None)
-    return path
-
-
 def choose_best(
     valuable: list[dict[str, Any]], nodes: Callable[[], list[dict[str, Any]]]
 ) -> tuple[str, list[str], float | None]:
-    """``(what it is, actions, value)``: the most valuable (then shortest) valuable trajectory, or,
-    when the search found none, the tree's best line (``nodes`` is only fetched then)."""
-    if valuable:
-        best = max(valuable, key=lambda t: (t["value"], -len(t["steps"])))
+    """``(what it is, actions, value)`` by the rule of ``services.search.inspector.best`` (the page
+    highlights the same one); ``nodes`` is only fetched when no valuable trajectory exists."""
+    best = best_valuable(valuable)
+    if best is not None:
         return "best valuable trajectory", [s["action"] for s in best["steps"]], best["value"]
-    path = best_path(nodes())
+    path = best_line(nodes())
     value = path[-1]["value"] if len(path) > 1 else None
     return "best line of the tree, no valuable trajectory", [n["action"] for n in path[1:]], value
 
@@ -458,10 +441,16 @@ def status(
 
 def show(
     job_id: str = typer.Argument(..., help="the job's id, or its start (the 8 characters progress prints)"),
+    html: Path | None = typer.Option(
+        None, "--html", help="also write the job's tree inspector page to this file (opens with no server)"
+    ),
     api_url: str | None = ApiOption,
     token: str | None = TokenOption,
 ) -> None:
     """The job in full: status, progress, cost by model role, and its best trajectory as actions."""
+    with user_errors():
+        if html is not None:
+            check_output_file(html, "--html")
     with api_session(api_url, token) as api:
         job_id = resolve_job_id(api, job_id)
         job = api.json("GET", f"/v1/jobs/{job_id}", f"job {job_id}")
@@ -505,6 +494,27 @@ def show(
         print_actions(title, actions, value)
         if not actions and (why := stuck_reason(api.json("GET", f"/v1/jobs/{job_id}/tree", f"job {job_id}"))):
             out.print(f"  why: {why}", highlight=False, markup=False)
+        if html is not None:
+            page = api.request("GET", f"/v1/jobs/{job_id}/inspector.html", f"job {job_id}", timeout=600.0)
+            write_whole(html, page.text)
+            out.print(f"tree inspector page: {html} (open it in a browser)", highlight=False, markup=False)
+
+
+def check_output_file(path: Path, option: str) -> None:
+    if path.is_dir():
+        raise CliError(f"{option} {path} is a directory; name a file", EXIT_INPUT)
+    if not path.parent.exists():
+        raise CliError(f"{option} {path}: folder {path.parent} does not exist", EXIT_INPUT)
+
+
+def write_whole(path: Path, text: str) -> None:
+    """Write ``path`` all at once: a reader never sees half a file, a failure leaves none."""
+    partial = path.with_name(path.name + ".part")
+    try:
+        partial.write_text(text, encoding="utf-8")
+        partial.replace(path)
+    finally:
+        partial.unlink(missing_ok=True)
 
 
 def cancel(
@@ -536,10 +546,7 @@ def export(
     with user_errors():
         if kind not in (None, "valuable", "rollback"):
             raise CliError(f"--kind must be valuable or rollback, not {kind!r}", EXIT_INPUT)
-        if output.is_dir():
-            raise CliError(f"--output {output} is a directory; name a file", EXIT_INPUT)
-        if not output.parent.exists():
-            raise CliError(f"--output {output}: folder {output.parent} does not exist", EXIT_INPUT)
+        check_output_file(output, "--output")
     params = {k: v for k, v in {"kind": kind, "min_value": min_value}.items() if v is not None}
     path = f"/v1/jobs/{job_id}/export.jsonl" if job_id else "/v1/export.jsonl"
     what = f"job {job_id}" if job_id else "export"

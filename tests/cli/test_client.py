@@ -219,10 +219,10 @@ def test_the_best_line_of_a_tree_skips_failed_children_and_breaks_ties_by_visits
     title, actions, value = choose_best([], lambda: fetched.append(1) or nodes)
     assert actions == ["click [3]", "stop [x]"] and value == 0.7
     assert title.startswith("best line of the tree") and fetched == [1]
-    trajectories = [
-        {"value": 0.8, "steps": [{"action": "a"}]},
-        {"value": 1.0, "steps": [{"action": "b"}, {"action": "c"}, {"action": "d"}]},
-        {"value": 1.0, "steps": [{"action": "e"}, {"action": "f"}]},
+    trajectories = [  # as the API lists them: a node path and one step per edge
+        {"value": 0.8, "node_path": [0, 1], "steps": [{"action": "a"}]},
+        {"value": 1.0, "node_path": [0, 2, 3, 4], "steps": [{"action": x} for x in "bcd"]},
+        {"value": 1.0, "node_path": [0, 5, 6], "steps": [{"action": "e"}, {"action": "f"}]},
     ]
     title, actions, value = choose_best(trajectories, lambda: pytest.fail("the tree is not needed"))
     assert (title, actions, value) == ("best valuable trajectory", ["e", "f"], 1.0)
