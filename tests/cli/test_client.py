@@ -8,6 +8,7 @@ from __future__ import annotations
 import asyncio
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -107,6 +108,14 @@ def test_a_wrong_token_is_refused_with_what_to_do(search_api: Api) -> None:
     assert "refused the token" in text and "WEBSYNTH_SEARCH__AUTH_TOKEN" in text
 
 
+def test_show_html_needs_a_file_in_an_existing_folder(tmp_path: Path) -> None:
+    api = ["--api", f"http://127.0.0.1:{free_port()}"]  # checked before the API is asked
+    code, text = websynth("show", "job", "--html", str(tmp_path), *api)
+    assert code == 2 and f"--html {tmp_path} is a directory; name a file" in text
+    code, text = websynth("show", "job", "--html", str(tmp_path / "no" / "page.html"), *api)
+    assert code == 2 and f"folder {tmp_path / 'no'} does not exist" in text
+
+
 def test_an_unknown_job_is_named(search_api: Api) -> None:
     code, text = websynth("show", "no-such-job", "--api", search_api.url, "--token", search_api.token)
     assert code == 1
@@ -134,6 +143,16 @@ def test_submit_follow_show_and_export_a_job(search_api: Api, tmp_path: Path) ->
     expected = " ".join(f"{i}. {a}" for i, a in enumerate([*best, f"stop [{SITE.task.answer}]"], start=1))
     assert "best valuable trajectory (value 1.00):" in text
     assert expected in text
+
+    page = tmp_path / "job.html"
+    code, text = websynth("show", job_id[:8], "--html", str(page), *auth)
+    assert code == 0 and f"tree inspector page: {page}" in text
+    inlined = re.search(
+        r'<script type="application/json" id="ws-data">(.*?)</script>', page.read_text(), re.S
+    )
+    view = json.loads(inlined[1])["view"]
+    assert view["job"]["id"] == job_id and len(view["nodes"]) == view["job"]["nodes"] > 12
+    assert view["best"]["source"] == "valuable" and not (tmp_path / "job.html.part").exists()
 
     target = tmp_path / "sft.jsonl"
     code, text = websynth("export", job_id, "-o", str(target), *auth)

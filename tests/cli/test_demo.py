@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import socket
 import subprocess
 import sys
@@ -53,6 +54,22 @@ def test_the_demo_writes_a_tree_with_several_levels(first_run) -> None:
     assert root["observation"] == SITE.page(SITE.task.start_url).text
     assert depth(root) > 2
     assert len(root["children"]) >= 3  # the policy proposes at least three actions per expansion
+
+
+def test_the_demo_writes_its_tree_as_a_page_that_needs_no_server(first_run) -> None:
+    cwd, done = first_run
+    page = (cwd / "websynth-out" / "inspector.html").read_text(encoding="utf-8")
+    assert "inspector.html" in " ".join(done.stdout.split())
+    inlined = re.search(r'<script type="application/json" id="ws-data">(.*?)</script>', page, re.S)
+    data = json.loads(inlined[1])
+    tree = json.loads((cwd / "websynth-out" / "tree.json").read_text())
+    ids = sorted(n["id"] for n in flatten(tree["root"]))
+    assert [n["id"] for n in data["view"]["nodes"]] == ids and sorted(map(int, data["details"])) == ids
+    assert not re.search(r"<(script|link)[^>]+(src|href)=", page)  # nothing to fetch
+
+
+def flatten(node: dict) -> list[dict]:
+    return [node, *(d for c in node["children"] for d in flatten(c))]
 
 
 def test_the_demo_writes_valid_chat_samples(first_run) -> None:
