@@ -69,13 +69,14 @@ function renderStats(job) {
   const p = job.progress;
   const budget = job.settings && job.settings.iterations;
   const set = (id, text) => (document.getElementById(id).textContent = text);
-  set("s-iterations", budget ? `${p.iterations} / ${budget}` : String(p.iterations));
+  set("s-iterations", budget ? `${wsNumber(p.iterations)} / ${wsNumber(budget)}` : wsNumber(p.iterations));
   set("s-nodes", wsNumber(p.nodes));
   set("s-best", p.best_value.toFixed(2));
   const lookups = p.cache_hits + p.cache_misses;
-  set("s-cache", lookups ? `${p.cache_hits} / ${lookups}` : "0");
+  set("s-cache", lookups ? `${wsNumber(p.cache_hits)} / ${wsNumber(lookups)}` : "0");
   set("s-tokens", wsNumber(job.cost.total_tokens));
-  set("s-calls", job.cost.model_failures ? `${job.cost.model_calls} (${job.cost.model_failures} failed)` : String(job.cost.model_calls));
+  const calls = wsNumber(job.cost.model_calls);
+  set("s-calls", job.cost.model_failures ? `${calls} (${wsNumber(job.cost.model_failures)} failed)` : calls);
   const bar = document.getElementById("s-bar");
   bar.style.width = budget ? `${Math.min(100, (100 * p.iterations) / budget)}%` : "0";
   const live = document.getElementById("live");

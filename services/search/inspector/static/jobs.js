@@ -19,7 +19,8 @@ function progressCell(job) {
   const bar = wsElement("div", { class: "bar" }, wsElement("div", { class: "bar-fill" }));
   if (budget) bar.firstChild.style.width = `${Math.min(100, (100 * job.iterations) / budget)}%`;
   if (WS_FINISHED.has(job.status)) bar.firstChild.style.width = "100%";
-  const text = budget ? `${job.iterations} / ${budget} iterations` : `${job.iterations} iterations`;
+  const done = wsNumber(job.iterations);
+  const text = budget ? `${done} / ${wsNumber(budget)} iterations` : `${done} iterations`;
   return wsElement("td", { class: "progress" }, bar, wsElement("span", { class: "muted", text }));
 }
 
