@@ -5,6 +5,7 @@
 #   docker compose --profile cpu up -d                    a local OpenAI-compatible server on CPU
 #   docker compose up -d                                  no model server: point the roles at a
 #                                                         hosted endpoint (or the scripted backend)
+#   docker compose --profile monitoring ...               adds Flower, Prometheus and Grafana
 #
 # The roles reach whichever model server runs as http://llm:8000/v1 (both carry the alias
 # `llm`). A model service only turns healthy once its model answers (LLM_READY_URL), and the
@@ -381,9 +382,91 @@ services:
       retries: 10
       start_period: 300s
 
+  # --- monitoring profile: Flower (the Celery workers), Prometheus, Grafana ----------------------
+  # docker compose --profile monitoring up -d (with any other profile). Flower and Grafana are
+  # published on the host's loopback (MONITORING_BIND), each behind its own generated password.
+  flower:
+    image: ${FLOWER_IMAGE:-mher/flower:2.0}
+    profiles: ["monitoring"]
+    command: ["celery", "flower", "--port=5555"]
+    environment:
+      CELERY_BROKER_URL: *broker-url
+      FLOWER_BASIC_AUTH: websynth:${FLOWER_PASSWORD:?set FLOWER_PASSWORD in .env (the command at the top of .env.example generates it)}
+      FLOWER_PURGE_OFFLINE_WORKERS: "300"
+    restart: unless-stopped
+    ports:
+      - "${MONITORING_BIND:-127.0.0.1}:${FLOWER_HOST_PORT:-5555}:5555"
+    depends_on:
+      rabbitmq:
+        condition: service_healthy
+    healthcheck:
+      test:
+        - CMD
+        - python
+        - -c
+        - >-
+          import base64, os, urllib.request as u;
+          auth = base64.b64encode(os.environ['FLOWER_BASIC_AUTH'].encode()).decode();
+          u.urlopen(u.Request('http://localhost:5555/healthcheck', headers={'Authorization': 'Basic ' + auth}), timeout=5)
+      interval: 15s
+      timeout: 10s
+      retries: 5
+      start_period: 20s
+
+  # scrapes every service's /metrics (deploy/prometheus/prometheus.yml); Flower's with its password
+  prometheus:
+    image: ${PROMETHEUS_IMAGE:-prom/prometheus:v2.53.0}
+    profiles: ["monitoring"]
+    entrypoint: ["/bin/sh", "-c"]
+    command:
+      - >-
+        printf %s "$$FLOWER_PASSWORD" > /prometheus/flower_password &&
+        exec /bin/prometheus --config.file=/etc/prometheus/prometheus.yml --storage.tsdb.path=/prometheus
+        --storage.tsdb.retention.time=${PROMETHEUS_RETENTION:-15d}
+    environment:
+      FLOWER_PASSWORD: ${FLOWER_PASSWORD:?set FLOWER_PASSWORD in .env (the command at the top of .env.example generates it)}
+    restart: unless-stopped
+    volumes:
+      - ./deploy/prometheus/prometheus.yml:/etc/prometheus/prometheus.yml:ro
+      - prometheusdata:/prometheus
+    healthcheck:
+      test: ["CMD", "wget", "-q", "-O", "/dev/null", "http://localhost:9090/-/ready"]
+      interval: 15s
+      timeout: 10s
+      retries: 5
+      start_period: 20s
+
+  # the dashboard of deploy/grafana/dashboards, over Prometheus, provisioned at start
+  grafana:
+    image: ${GRAFANA_IMAGE:-grafana/grafana:11.1.0}
+    profiles: ["monitoring"]
+    environment:
+      GF_SECURITY_ADMIN_USER: admin
+      GF_SECURITY_ADMIN_PASSWORD: ${GRAFANA_ADMIN_PASSWORD:?set GRAFANA_ADMIN_PASSWORD in .env (the command at the top of .env.example generates it)}
+      GF_USERS_ALLOW_SIGN_UP: "false"
+      GF_AUTH_ANONYMOUS_ENABLED: "false"
+    restart: unless-stopped
+    ports:
+      - "${MONITORING_BIND:-127.0.0.1}:${GRAFANA_HOST_PORT:-3000}:3000"
+    volumes:
+      - ./deploy/grafana/provisioning:/etc/grafana/provisioning:ro
+      - ./deploy/grafana/dashboards:/var/lib/grafana/dashboards:ro
+      - grafanadata:/var/lib/grafana
+    depends_on:
+      prometheus:
+        condition: service_healthy
+    healthcheck:
+      test: ["CMD", "wget", "-q", "-O", "/dev/null", "http://localhost:3000/api/health"]
+      interval: 15s
+      timeout: 10s
+      retries: 5
+      start_period: 20s
+
 volumes:
   pgdata:
   redisdata:
   rabbitmqdata:
   vllm-cache:
   websynth-out:
+  prometheusdata:
+  grafanadata:

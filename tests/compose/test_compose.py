@@ -30,10 +30,14 @@ MODEL_SERVICES = ("policy", "world-model", "reward")
 # the secrets the documented set-up command generates, and who may hold each
 GENERATED = {
     "POSTGRES_PASSWORD": {"postgres", "migrate", "search", "worker", "eval-worker"},
-    "RABBITMQ_DEFAULT_PASS": {"rabbitmq", "search", "worker", "eval-worker"},
+    "RABBITMQ_DEFAULT_PASS": {"rabbitmq", "search", "worker", "eval-worker", "flower"},
     "REDIS_PASSWORD": {"redis", "search", "worker"},
     "WEBSYNTH_SEARCH__AUTH_TOKEN": {"search"},
+    "FLOWER_PASSWORD": {"flower", "prometheus"},  # prometheus scrapes Flower's /metrics with it
+    "GRAFANA_ADMIN_PASSWORD": {"grafana"},
 }
+PROFILES = ("--profile", "gpu", "--profile", "cpu", "--profile", "monitoring")
+MONITORING = ("flower", "prometheus", "grafana")
 # optional secrets (commented out in .env.example): a model service's token and API key; the
 # evaluation worker may ask the policy service
 OPTIONAL = {
@@ -103,7 +107,7 @@ def project(tmp_path: Path) -> Path:
 
 @pytest.fixture()
 def resolved(project: Path) -> dict:
-    done = run_config(project, "--profile", "gpu", "--profile", "cpu")
+    done = run_config(project, *PROFILES)
     assert done.returncode == 0, done.stderr
     return yaml.safe_load(done.stdout)
 
@@ -124,7 +128,8 @@ def test_the_parser_rejects_a_broken_file(project: Path) -> None:
 
 def test_every_service_the_search_needs_is_there_with_a_healthcheck(resolved: dict) -> None:
     services = resolved["services"]
-    for name in ("postgres", "redis", "rabbitmq", "search", *MODEL_SERVICES, "vllm", "local-llm"):
+    needed = ("postgres", "redis", "rabbitmq", "search", *MODEL_SERVICES, "vllm", "local-llm", *MONITORING)
+    for name in needed:
         assert name in services, name
         assert services[name].get("healthcheck", {}).get("test"), f"{name} has no healthcheck"
     assert "worker" in services and "migrate" in services
@@ -240,7 +245,7 @@ def test_each_secret_reaches_only_the_containers_that_use_it(project: Path) -> N
     with (project / ".env").open("a") as env:
         for name in OPTIONAL:
             env.write(f"{name}=secret-{name.lower().replace('_', '-')}\n")
-    done = run_config(project, "--profile", "gpu", "--profile", "cpu")
+    done = run_config(project, *PROFILES)
     assert done.returncode == 0, done.stderr
     services = yaml.safe_load(done.stdout)["services"]
     values = read_env(project / ".env")
@@ -272,8 +277,10 @@ def test_the_urls_with_passwords_are_built_for_the_containers_that_connect(
 
 def test_only_the_search_api_is_published_and_on_loopback_unless_told(project: Path, resolved: dict) -> None:
     published = {name: spec["ports"] for name, spec in resolved["services"].items() if spec.get("ports")}
-    assert list(published) == ["search"]
+    assert sorted(published) == ["flower", "grafana", "search"]  # the last two: monitoring profile
     assert [str(p) for p in published["search"]] == ["127.0.0.1:8100:8100/tcp"]
+    assert [str(p) for p in published["flower"]] == ["127.0.0.1:5555:5555/tcp"]
+    assert [str(p) for p in published["grafana"]] == ["127.0.0.1:3000:3000/tcp"]
     with (project / ".env").open("a") as env:
         env.write("SEARCH_BIND=0.0.0.0\n")
     done = run_config(project)
