@@ -1,7 +1,7 @@
 """Time to first draw of the tree inspector in Chromium: a 2,000-node tree beside a demo-sized one.
 
 Each tree is a seeded synthetic search stored through the real job store (claim, one
-``save_iteration`` per expansion with k=3 children, values backpropagated by WebMCTS's own
+``save_batch`` per expansion with k=3 children, values backpropagated by WebMCTS's own
 ``backpropagate``, pages drawn from the example site, three model calls per expansion), served by
 the real search API (uvicorn, SQLite) and opened in headless Chromium with the token already in
 the tab's sessionStorage. Time to first draw = navigation start to the frame after the tree is
@@ -38,16 +38,15 @@ from common.settings import Settings
 from example_site import load_site
 from services.search.api import create_app
 from services.search.inspector import InspectorQueries, standalone_html
-from services.search.jobs import JobService
-from services.search.mcts import IterationReport, Tree, backpropagate
+from services.search.jobs import BatchWrite, CallRecord, ClaimedJob, JobLifecycle, JobService
+from services.search.mcts import BatchReport, Tree, backpropagate
 from services.search.schemas import JobCreate
-from services.search.store import CallRecord, ClaimedJob, IterationWrite, JobStore
 
 TOKEN = "bench-token"
 K = 3
 
 
-def synthetic_job(service: JobService, store: JobStore, nodes: int, seed: int) -> str:
+def synthetic_job(service: JobService, store: JobLifecycle, nodes: int, seed: int) -> str:
     """A job whose stored tree has ``nodes`` nodes (rounded up to whole expansions)."""
     rng = random.Random(seed)
     site = load_site()
@@ -90,19 +89,31 @@ def synthetic_job(service: JobService, store: JobStore, nodes: int, seed: int) -
             )
         updated = backpropagate(tree, parent.id)
         usage = Usage(prompt_tokens=900, completion_tokens=120, latency_s=0.4, calls=1)
-        calls = [CallRecord("policy", prompt_tokens=1200, completion_tokens=200, latency_s=1.1)]
+        calls = [
+            CallRecord("policy", prompt_tokens=1200, completion_tokens=200, latency_s=1.1, node=parent.id)
+        ]
         for child in new:
             calls.append(
-                CallRecord("world_model", prompt_tokens=900, completion_tokens=500, action=child.action)
+                CallRecord(
+                    "world_model",
+                    prompt_tokens=900,
+                    completion_tokens=500,
+                    node=parent.id,
+                    action=child.action,
+                )
             )
-            calls.append(CallRecord("reward", prompt_tokens=800, completion_tokens=20, action=child.action))
-        report = IterationReport(
-            iteration=iteration, selected=parent.id, new_nodes=new, updated_nodes=updated, usage=usage
+            calls.append(
+                CallRecord(
+                    "reward", prompt_tokens=800, completion_tokens=20, node=parent.id, action=child.action
+                )
+            )
+        report = BatchReport(
+            iteration=iteration, selected=[parent.id], new_nodes=new, updated_nodes=updated, usage=usage
         )
-        store.save_iteration(
+        store.save_batch(
             job.id,
             claim.lease,
-            IterationWrite(report, len(tree), tree.best_value(), float(iteration), calls),
+            BatchWrite(report, len(tree), tree.best_value(), float(iteration), calls),
         )
         iteration += 1
     return job.id
@@ -194,7 +205,7 @@ def main() -> None:
         upgrade(settings.database_url)
         sessions = session_factory(make_engine(settings.database_url))
         service = JobService(sessions, settings, enqueue=lambda _job_id: None)
-        store = JobStore(sessions)
+        store = JobLifecycle(sessions)
         started = time.perf_counter()
         big = synthetic_job(service, store, args.nodes, seed=1)
         small = synthetic_job(service, store, args.small, seed=2)

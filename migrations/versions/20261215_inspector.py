@@ -1,7 +1,7 @@
 """inspector: where a node's page came from, and which node a model call concerns
 
 Revision ID: inspector_0001
-Revises: eval_0001
+Revises: search_0001
 Create Date: 2026-12-15 22:20:00
 
 """
@@ -11,7 +11,7 @@ import sqlalchemy as sa
 from alembic import op
 
 revision: str = 'inspector_0001'
-down_revision: str | None = 'eval_0001'
+down_revision: str | None = 'search_0001'
 branch_labels: str | Sequence[str] | None = None
 depends_on: str | Sequence[str] | None = None
 

@@ -23,7 +23,7 @@ from sqlalchemy import func, select
 from sqlalchemy.exc import SQLAlchemyError
 from sqlalchemy.orm import Session, sessionmaker
 
-from common.db import Job, JobStatus
+from services.search.jobs import Job, JobStatus
 
 log = logging.getLogger(__name__)
 

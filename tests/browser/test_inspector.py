@@ -26,7 +26,6 @@ import httpx
 import pytest
 from playwright.sync_api import Browser, Page, Request
 
-from common.cache import MemoryPageCache
 from common.db import make_engine, session_factory
 from common.llm.scripted import ScriptedBackend
 from common.observation import diff_observations
@@ -35,8 +34,9 @@ from example_site import load_site, scripted
 from services.policy.role import Policy
 from services.reward.role import Reward
 from services.search.api import create_app
+from services.search.environment import local_environment
 from services.search.jobs import JobService
-from services.search.runner import local_environment, run_job
+from services.search.runner import run_job
 from services.search.schemas import JobCreate
 from services.world_model.role import WorldModel
 from tests.helpers.servers import running_server
@@ -253,6 +253,7 @@ class GatedPolicy:
 
     def __init__(self, settings: Settings) -> None:
         self.policy = Policy(ScriptedBackend(scripted.policy), settings.policy)
+        self.backend = self.policy.backend  # what the runner's health check reads
         self.gate = threading.Semaphore(0)
 
     async def propose(self, request: Any) -> Any:
@@ -274,6 +275,7 @@ def test_the_page_of_a_running_job_advances_without_a_reload(browser: Browser, p
             start_url=site.task.start_url,
             observation=site.page(site.task.start_url).text,
             iterations=iterations,
+            parallel=1,  # one expansion per batch: one gate opening commits one iteration
         )
     )
     policy = GatedPolicy(settings)
@@ -283,7 +285,6 @@ def test_the_page_of_a_running_job_advances_without_a_reload(browser: Browser, p
         policy=policy,
         world_model=WorldModel(ScriptedBackend(scripted.world_model), settings.world_model),
         reward=Reward(ScriptedBackend(scripted.reward), settings.reward),
-        cache_factory=lambda claim: MemoryPageCache(world_model_id="scripted/site", job_id=claim.id),
     )
     runner = threading.Thread(target=lambda: asyncio.run(run_job(job.id, env)), daemon=True)
     runner.start()

@@ -68,10 +68,6 @@ def test_the_demo_writes_its_tree_as_a_page_that_needs_no_server(first_run) -> N
     assert not re.search(r"<(script|link)[^>]+(src|href)=", page)  # nothing to fetch
 
 
-def flatten(node: dict) -> list[dict]:
-    return [node, *(d for c in node["children"] for d in flatten(c))]
-
-
 def test_the_demo_writes_valid_chat_samples(first_run) -> None:
     cwd, _ = first_run
     records = [json.loads(line) for line in (cwd / "websynth-out" / "sft.jsonl").read_text().splitlines()]

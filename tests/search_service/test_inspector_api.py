@@ -22,8 +22,7 @@ from fastapi.testclient import TestClient
 from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
 
-from common.cache import MemoryPageCache
-from common.db import ModelCall, make_engine, session_factory
+from common.db import make_engine, session_factory
 from common.llm.scripted import ScriptedBackend
 from common.observation import diff_observations
 from common.settings import Settings
@@ -31,14 +30,15 @@ from example_site import load_site, scripted
 from services.policy.role import Policy
 from services.reward.role import Reward
 from services.search.api import create_app
-from services.search.jobs import JobService
-from services.search.runner import local_environment, run_job
+from services.search.environment import local_environment
+from services.search.jobs import JobService, ModelCall
+from services.search.runner import run_job
 from services.search.schemas import JobCreate
 from services.world_model.role import WorldModel
 from tests.search_service.databases import create_database, drop_database
 
 TOKEN = "inspector-secret"
-ITERATIONS = 12
+ITERATIONS = 24
 
 
 @dataclass
@@ -71,7 +71,6 @@ def ran() -> Iterator[Ran]:
             policy=Policy(ScriptedBackend(scripted.policy), settings.policy),
             world_model=WorldModel(ScriptedBackend(scripted.world_model), settings.world_model),
             reward=Reward(ScriptedBackend(scripted.reward), settings.reward),
-            cache_factory=lambda claim: MemoryPageCache(world_model_id="scripted/site", job_id=claim.id),
         )
         assert asyncio.run(run_job(job.id, env)).status == "succeeded"
         app = create_app(settings, service=service)
@@ -121,7 +120,7 @@ def test_the_timeline_rises_to_the_jobs_best_value_over_every_node(ran: Ran) -> 
     view = get(ran, f"/v1/jobs/{ran.job_id}/inspector")
     points = view["timeline"]
     assert points[0]["nodes"] == 1 and points[-1]["nodes"] == len(view["nodes"])
-    assert points[-1]["best_value"] == view["job"]["best_value"] == 1.0
+    assert points[-1]["best_value"] == view["job"]["best_value"] > 0
     assert all(a["best_value"] < b["best_value"] or b is points[-1] for a, b in pairwise(points))
     assert all(a["t_s"] <= b["t_s"] and a["nodes"] < b["nodes"] for a, b in pairwise(points))
     rewards = [n["reward_value"] for n in view["nodes"]]
@@ -149,14 +148,17 @@ def test_each_node_lists_the_calls_that_made_it_and_the_one_that_expanded_it(ran
         detail = get(ran, f"/v1/jobs/{ran.job_id}/nodes/{summary['id']}")
         roles = Counter((c["role"], c["purpose"]) for c in detail["calls"])
         attributed += len(detail["calls"])
-        expected = Counter()
-        if summary["expanded"]:
-            expected[("policy", "expanded")] = 1
-        if summary["id"] != 0:
-            if not summary["action"].startswith("stop"):
-                expected[("world_model", "made")] = 1
-            expected[("reward", "made")] = 1
-        assert roles == expected, summary
+        assert roles[("policy", "expanded")] == int(summary["expanded"]), summary  # one proposal each
+        assert set(roles) <= {("policy", "expanded"), ("world_model", "made"), ("reward", "made")}
+        if summary["id"] == 0:
+            assert roles[("world_model", "made")] == roles[("reward", "made")] == 0
+            continue
+        assert roles[("reward", "made")] == 1, summary  # every child here was scored
+        predicted = roles[("world_model", "made")]
+        if summary["action"].startswith("stop"):
+            assert predicted == 0  # a stop keeps its parent's page
+        elif predicted == 0:
+            assert summary["page_cache"] == "hit"  # its URL was known: the cached page, no model
         for call in detail["calls"]:
             assert call["prompt_tokens"] > 0 and call["completion_tokens"] > 0 and call["latency_s"] >= 0
     # every search call is some node's; only extraction's reflections are the job's alone

@@ -9,16 +9,16 @@ from prometheus_client import CollectorRegistry, generate_latest
 from prometheus_client.parser import text_string_to_metric_families
 from sqlalchemy.orm import Session, sessionmaker
 
-from common.cache import MemoryPageCache
 from common.db import make_engine, session_factory
 from common.llm.scripted import ScriptedBackend
 from common.settings import Settings
 from example_site import load_site, scripted
 from services.policy.role import Policy
 from services.reward.role import Reward
+from services.search.environment import local_environment
 from services.search.job_metrics import JobMetrics
 from services.search.jobs import JobService
-from services.search.runner import local_environment, run_job
+from services.search.runner import run_job
 from services.search.schemas import JobCreate
 from services.world_model.role import WorldModel
 from tests.search_service.databases import create_database, drop_database
@@ -56,7 +56,6 @@ def run_example(service: JobService, iterations: int) -> str:
         policy=Policy(ScriptedBackend(scripted.policy), settings.policy),
         world_model=WorldModel(ScriptedBackend(scripted.world_model), settings.world_model),
         reward=Reward(ScriptedBackend(scripted.reward), settings.reward),
-        cache_factory=lambda claim: MemoryPageCache(world_model_id="scripted/site", job_id=claim.id),
     )
     assert asyncio.run(run_job(job.id, env)).status == "succeeded"
     return job.id
