@@ -17,7 +17,15 @@ from fastapi import Depends, FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
-from prometheus_client import CollectorRegistry, Counter, Histogram, generate_latest
+from prometheus_client import (
+    GC_COLLECTOR,
+    PLATFORM_COLLECTOR,
+    PROCESS_COLLECTOR,
+    CollectorRegistry,
+    Counter,
+    Histogram,
+    generate_latest,
+)
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
@@ -48,29 +56,52 @@ def error_response(
 # --- metrics --------------------------------------------------------------------------------------
 
 
-class ServiceMetrics:
-    """The Prometheus series of one service, in a registry of its own.
+def service_registry() -> CollectorRegistry:
+    """A registry of one app, with the process and Python series every exporter has (``process_*``:
+    CPU, memory, open files; ``python_*``: the interpreter, garbage collection).
 
     A registry per app (not the global default) lets tests run several services in one process and
-    read each one's numbers without the others leaking in.
+    read each one's numbers without the others leaking in; the process collectors are stateless
+    readers of ``/proc``, so sharing them between registries is what prometheus-client intends.
     """
+    registry = CollectorRegistry()
+    for collector in (PROCESS_COLLECTOR, PLATFORM_COLLECTOR, GC_COLLECTOR):
+        registry.register(collector)
+    return registry
+
+
+class HttpMetrics:
+    """``http_requests_total{method,handler,status}`` and ``http_request_duration_seconds{method,
+    handler}``: the names and labels of prometheus-fastapi-instrumentator, which the usual FastAPI
+    and HTTP dashboards query. Which service answered is the scrape's ``job`` label, not a label
+    here. ``handler`` is the matched route's template, so its values are bounded."""
+
+    BUCKETS = (0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1, 2.5, 5, 10, 30, 60, 120, 300, 600)
+
+    def __init__(self, registry: CollectorRegistry) -> None:
+        self.requests = Counter(
+            "http_requests", "HTTP requests answered", ["method", "handler", "status"], registry=registry
+        )
+        self.duration = Histogram(
+            "http_request_duration_seconds",
+            "Time to answer one HTTP request",
+            ["method", "handler"],
+            buckets=self.BUCKETS,
+            registry=registry,
+        )
+
+    def observe(self, method: str, handler: str, status: int, seconds: float) -> None:
+        self.requests.labels(method, handler, str(status)).inc()
+        self.duration.labels(method, handler).observe(seconds)
+
+
+class ServiceMetrics:
+    """The Prometheus series of one service: HTTP, process, and the model work by role."""
 
     def __init__(self, role: str) -> None:
         self.role = role
-        self.registry = CollectorRegistry()
-        self.requests = Counter(
-            "websynth_requests",
-            "HTTP requests answered",
-            ["role", "endpoint", "status"],
-            registry=self.registry,
-        )
-        self.latency = Histogram(
-            "websynth_request_latency_seconds",
-            "Time to answer one HTTP request",
-            ["role", "endpoint"],
-            buckets=(0.01, 0.05, 0.1, 0.25, 0.5, 1, 2.5, 5, 10, 30, 60, 120, 300),
-            registry=self.registry,
-        )
+        self.registry = service_registry()
+        self.http = HttpMetrics(self.registry)
         self.prompt_tokens = Counter(
             "websynth_prompt_tokens", "Prompt tokens sent to the model", ["role"], registry=self.registry
         )
@@ -93,9 +124,8 @@ class ServiceMetrics:
             registry=self.registry,
         )
 
-    def observe_request(self, endpoint: str, status: int, seconds: float) -> None:
-        self.requests.labels(self.role, endpoint, str(status)).inc()
-        self.latency.labels(self.role, endpoint).observe(seconds)
+    def observe_request(self, method: str, handler: str, status: int, seconds: float) -> None:
+        self.http.observe(method, handler, status, seconds)
 
     def add_usage(self, usage: Usage) -> None:
         self.prompt_tokens.labels(self.role).inc(usage.prompt_tokens)
@@ -115,7 +145,7 @@ class ServiceMetrics:
 class MetricsMiddleware:
     """Counts every answer, including those given before routing (401, 413, 404).
 
-    The endpoint label is the matched route's path template (``/v1/jobs/{job_id}``); an answer
+    The handler label is the matched route's path template (``/v1/jobs/{job_id}``); an answer
     given before routing (a 413) is labelled with its path when that is one of ``paths()`` (the
     app's documented paths), else ``other``, so a scanner probing random paths cannot blow up the
     label set.
@@ -145,7 +175,7 @@ class MetricsMiddleware:
             endpoint = getattr(scope.get("route"), "path", None)  # set by the router on a match
             if endpoint is None:
                 endpoint = scope["path"] if scope["path"] in self.paths() else "other"
-            self.metrics.observe_request(endpoint, status, time.perf_counter() - started)
+            self.metrics.observe_request(scope["method"], endpoint, status, time.perf_counter() - started)
 
 
 # --- request body limit ---------------------------------------------------------------------------

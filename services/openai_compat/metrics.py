@@ -11,10 +11,11 @@ from __future__ import annotations
 from collections.abc import Callable, Iterator
 from typing import Any
 
-from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest
+from prometheus_client import Counter, Gauge, Histogram, generate_latest
 from prometheus_client.core import CounterMetricFamily
 from prometheus_client.registry import Collector
 
+from services.http import HttpMetrics, service_registry
 from services.openai_compat.admission import Admission
 
 _SECONDS = (0.05, 0.1, 0.25, 0.5, 1, 2.5, 5, 10, 30, 60, 120, 300, 600)
@@ -44,17 +45,8 @@ class _BackendStats(Collector):
 
 class ServerMetrics:
     def __init__(self, admission: Admission, backend: Callable[[], Any]) -> None:
-        self.registry = CollectorRegistry()
-        self.requests = Counter(
-            "websynth_llm_requests", "HTTP requests answered", ["endpoint", "status"], registry=self.registry
-        )
-        self.latency = Histogram(
-            "websynth_llm_request_latency_seconds",
-            "Time to answer one HTTP request, queueing included",
-            ["endpoint"],
-            buckets=_SECONDS,
-            registry=self.registry,
-        )
+        self.registry = service_registry()
+        self.http = HttpMetrics(self.registry)  # queueing included in the duration
         self.queue_wait = Histogram(
             "websynth_llm_queue_wait_seconds",
             "Time a chat completion waited for a generating slot",
@@ -89,10 +81,9 @@ class ServerMetrics:
         running.set_function(lambda: admission.running)
         self.registry.register(_BackendStats(backend))
 
-    def observe_request(self, endpoint: str, status: int, seconds: float) -> None:
+    def observe_request(self, method: str, handler: str, status: int, seconds: float) -> None:
         """What ``services.http.MetricsMiddleware`` calls for every answer."""
-        self.requests.labels(endpoint, str(status)).inc()
-        self.latency.labels(endpoint).observe(seconds)
+        self.http.observe(method, handler, status, seconds)
 
     def render(self) -> bytes:
         return generate_latest(self.registry)

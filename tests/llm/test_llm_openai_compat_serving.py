@@ -205,8 +205,9 @@ def test_metrics_and_logs_count_each_requests_tokens_and_time(served, backend, m
     usage = response.json()["usage"]
     assert metric(served, "websynth_llm_completion_tokens_total") == usage["completion_tokens"]
     assert metric(served, "websynth_llm_prompt_tokens_total") == usage["prompt_tokens"]
-    assert metric(served, "websynth_llm_requests_total", endpoint="/v1/chat/completions", status="200") == 1
-    assert metric(served, "websynth_llm_request_latency_seconds_count", endpoint="/v1/chat/completions") == 1
+    chat = {"handler": "/v1/chat/completions", "method": "POST"}
+    assert metric(served, "http_requests_total", **chat, status="200") == 1
+    assert metric(served, "http_request_duration_seconds_count", **chat) == 1
     assert metric(served, "websynth_llm_queue_wait_seconds_count") == 1
     # two sampled rows of up to 6 steps each were decoded
     assert 2 <= metric(served, "websynth_llm_decoded_tokens_total") - decoded_before <= 12

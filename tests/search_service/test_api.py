@@ -62,7 +62,8 @@ def test_bearer_token_is_required_on_v1_routes_and_not_on_ops_routes(client: Tes
     assert anonymous.get("/healthz").json() == {"status": "ok", "role": "search"}
     assert "/v1/jobs/{job_id}/tree" in anonymous.get("/openapi.json").json()["paths"]
     metrics = anonymous.get("/metrics").text
-    assert 'websynth_requests_total{endpoint="/v1/jobs",role="search",status="401"} 2.0' in metrics
+    assert 'http_requests_total{handler="/v1/jobs",method="GET",status="401"} 1.0' in metrics
+    assert 'http_requests_total{handler="/v1/jobs",method="POST",status="401"} 1.0' in metrics
 
 
 def test_submit_stores_resolved_settings_and_queues_it(client: TestClient, queue: str, site: Site) -> None:

@@ -320,7 +320,7 @@ def read_metric(service: Service, sample: str, **labels: str) -> float:
 
 @pytest.fixture
 def metric() -> Callable[..., float]:
-    """``metric(service, "websynth_requests_total", endpoint=..., status=...)``."""
+    """``metric(service, "http_requests_total", handler=..., status=...)``."""
     return read_metric
 
 

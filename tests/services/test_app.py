@@ -65,7 +65,7 @@ def test_openapi_docs_list_the_single_and_batch_endpoints(policy_service, reward
 
 
 def test_propose_returns_distinct_candidates_and_metrics_count_the_call(metric, policy_service, admin_page):
-    before_requests = metric(policy_service, "websynth_requests_total", endpoint="/v1/propose", status="200")
+    before_requests = metric(policy_service, "http_requests_total", handler="/v1/propose", status="200")
     before_prompt = metric(policy_service, "websynth_prompt_tokens_total")
     before_completion = metric(policy_service, "websynth_completion_tokens_total")
 
@@ -82,14 +82,14 @@ def test_propose_returns_distinct_candidates_and_metrics_count_the_call(metric, 
     assert body["shortfall"] is None
 
     usage = body["usage"]
-    assert metric(policy_service, "websynth_requests_total", endpoint="/v1/propose", status="200") == (
+    assert metric(policy_service, "http_requests_total", handler="/v1/propose", status="200") == (
         before_requests + 1
     )
     assert metric(policy_service, "websynth_prompt_tokens_total") == before_prompt + usage["prompt_tokens"]
     assert metric(policy_service, "websynth_completion_tokens_total") == (
         before_completion + usage["completion_tokens"]
     )
-    assert metric(policy_service, "websynth_request_latency_seconds_count", endpoint="/v1/propose") >= 1
+    assert metric(policy_service, "http_request_duration_seconds_count", handler="/v1/propose") >= 1
 
 
 def test_a_shortfall_is_answered_and_its_parse_failures_counted(metric, policy_service, admin_page):
@@ -212,7 +212,7 @@ def test_a_missing_or_wrong_token_is_refused_but_health_and_metrics_stay_open(
 ):
     url = f"{world_model_service.base_url}/v1/predict"
     body = wm_body(admin_page, "go_back")
-    before = metric(world_model_service, "websynth_requests_total", endpoint="/v1/predict", status="401")
+    before = metric(world_model_service, "http_requests_total", handler="/v1/predict", status="401")
     missing = httpx.post(url, json=body, timeout=10)
     assert_error(missing, 401, "unauthorized", "missing bearer token")
     assert missing.headers["www-authenticate"] == "Bearer"
@@ -221,7 +221,7 @@ def test_a_missing_or_wrong_token_is_refused_but_health_and_metrics_stay_open(
     batch = httpx.post(f"{url}/batch", json={"items": [body]}, timeout=10)
     assert_error(batch, 401, "unauthorized")
     assert (
-        metric(world_model_service, "websynth_requests_total", endpoint="/v1/predict", status="401")
+        metric(world_model_service, "http_requests_total", handler="/v1/predict", status="401")
         == before + 2
     )
     assert httpx.get(f"{world_model_service.base_url}/metrics", timeout=10).status_code == 200
@@ -304,7 +304,7 @@ def test_a_chunked_body_over_the_limit_is_refused_too(policy_service):
 def test_unknown_paths_and_methods_answer_with_an_error_body(metric, policy_service):
     assert_error(httpx.get(f"{policy_service.base_url}/v1/nothing", timeout=10), 404, "http", "Not Found")
     assert_error(httpx.get(f"{policy_service.base_url}/v1/propose", timeout=10), 405, "http")
-    assert metric(policy_service, "websynth_requests_total", endpoint="other", status="404") >= 1
+    assert metric(policy_service, "http_requests_total", handler="other", status="404") >= 1
 
 
 # --- the model misbehaving -------------------------------------------------------------------------

@@ -129,7 +129,7 @@ def test_a_batch_too_large_for_the_service_raises_as_a_whole(policy_service, adm
 
 
 def test_503_is_retried_then_raised(metric, policy_service, admin_page):
-    before = metric(policy_service, "websynth_requests_total", endpoint="/v1/propose", status="503")
+    before = metric(policy_service, "http_requests_total", handler="/v1/propose", status="503")
 
     async def go():
         async with ServiceClient(
@@ -141,7 +141,7 @@ def test_503_is_retried_then_raised(metric, policy_service, admin_page):
         run(go())
     assert caught.value.status == 503
     assert (
-        metric(policy_service, "websynth_requests_total", endpoint="/v1/propose", status="503") == before + 3
+        metric(policy_service, "http_requests_total", handler="/v1/propose", status="503") == before + 3
     )
 
 

@@ -18,6 +18,7 @@ from services.search.api import inspector, jobs, ops, results
 from services.search.api.deps import JobCounters, require_token
 from services.search.api.errors import install_job_errors
 from services.search.celery_app import enqueue_job, make_celery
+from services.search.job_metrics import JobMetrics
 from services.search.jobs import JobService
 
 
@@ -33,6 +34,7 @@ def create_app(settings: Settings, service: JobService | None = None) -> FastAPI
         "they find as SFT data.",
     )
     metrics = ServiceMetrics("search")
+    metrics.registry.register(JobMetrics(service.sessions))  # the jobs' progress, read at each scrape
     app.state.settings, app.state.service, app.state.metrics = settings, service, metrics
     app.state.counters = JobCounters(metrics)
     install_error_handlers(app, metrics)
