@@ -8,7 +8,8 @@ the tab's sessionStorage. Time to first draw = navigation start to the frame aft
 drawn (the page's ``window.inspector.firstDrawMs``); it includes fetching and parsing the view.
 Then, on the drawn page: a click on a node until its panel shows (its page, diff and calls come
 from the API), switching the highlighted trajectory, and one zoom step until the next frame.
-The standalone file of the big tree (every page inlined) is opened from disk as well.
+The two trees' pages take turns, after one discarded warm-up load each. The standalone file of
+the big tree (every page inlined) is opened from disk as well.
 
     .venv/bin/python bench/inspector_first_draw.py [--nodes 2000] [--reps 3]
 """
@@ -164,33 +165,41 @@ ZOOM_JS = """async () => {
 }"""
 
 
-def measure(browser: Browser, url: str, nodes: int, reps: int) -> dict[str, float]:
-    out: dict[str, list[float]] = {
-        "first draw": [],
-        "view JSON": [],
-        "click": [],
-        "highlight": [],
-        "zoom": [],
+METRICS = ("first draw", "view JSON", "click", "highlight", "zoom")
+
+
+def load_once(browser: Browser, url: str, nodes: int) -> dict[str, float]:
+    """One fresh tab (token already in its sessionStorage): the page's own timings."""
+    context = browser.new_context(viewport={"width": 1500, "height": 900})
+    context.add_init_script(f"sessionStorage.setItem('websynth.search.token', '{TOKEN}')")
+    page = context.new_page()
+    page.goto(url)
+    page.wait_for_function("window.inspector && window.inspector.firstDrawMs", timeout=120_000)
+    assert page.locator("g.node").count() == nodes
+    row = {
+        "first draw": page.evaluate("window.inspector.firstDrawMs"),
+        "view JSON": page.evaluate(
+            "performance.getEntriesByType('resource').filter(e => e.name.endsWith('/inspector'))"
+            ".map(e => e.responseEnd - e.startTime)[0] || 0"
+        ),
+        "click": page.evaluate(CLICK_JS, nodes // 2),
+        "highlight": page.evaluate(HIGHLIGHT_JS, "none"),
+        "zoom": page.evaluate(ZOOM_JS),
     }
+    context.close()
+    return row
+
+
+def measure(browser: Browser, pages: dict[str, tuple[str, int]], reps: int) -> dict[str, dict[str, float]]:
+    """Medians per page; the pages take turns (after one discarded warm-up each), so a load
+    spike on the shared machine falls on both sides alike."""
+    for url, nodes in pages.values():
+        load_once(browser, url, nodes)
+    runs: dict[str, list[dict[str, float]]] = {key: [] for key in pages}
     for _ in range(reps):
-        context = browser.new_context(viewport={"width": 1500, "height": 900})
-        context.add_init_script(f"sessionStorage.setItem('websynth.search.token', '{TOKEN}')")
-        page = context.new_page()
-        page.goto(url)
-        page.wait_for_function("window.inspector && window.inspector.firstDrawMs", timeout=120_000)
-        assert page.locator("g.node").count() == nodes
-        out["first draw"].append(page.evaluate("window.inspector.firstDrawMs"))
-        out["view JSON"].append(
-            page.evaluate(
-                "performance.getEntriesByType('resource').filter(e => e.name.endsWith('/inspector'))"
-                ".map(e => e.responseEnd - e.startTime)[0] || 0"
-            )
-        )
-        out["click"].append(page.evaluate(CLICK_JS, nodes // 2))
-        out["highlight"].append(page.evaluate(HIGHLIGHT_JS, "none"))
-        out["zoom"].append(page.evaluate(ZOOM_JS))
-        context.close()
-    return {k: statistics.median(v) for k, v in out.items()}
+        for key, (url, nodes) in pages.items():
+            runs[key].append(load_once(browser, url, nodes))
+    return {key: {m: statistics.median(r[m] for r in rows) for m in METRICS} for key, rows in runs.items()}
 
 
 def main() -> None:
@@ -220,10 +229,8 @@ def main() -> None:
         standalone = Path(tmp) / "big.html"
         standalone.write_text(page, encoding="utf-8")
         with Server(create_app(settings, service=service)) as server, launch_chromium() as running:
-            rows = {
-                job: measure(running.browser, f"{server.url}/ui/jobs/{job}", sizes[job], args.reps)
-                for job in (small, big)
-            }
+            pages = {job: (f"{server.url}/ui/jobs/{job}", sizes[job]) for job in (small, big)}
+            rows = measure(running.browser, pages, args.reps)
             context = running.browser.new_context(viewport={"width": 1500, "height": 900})
             tab = context.new_page()
             tab.goto(standalone.as_uri())
