@@ -2,9 +2,9 @@
 
 Each tree is a seeded synthetic search stored through the real job store (claim, one
 ``save_batch`` per expansion with k=3 children, values backpropagated by WebMCTS's own
-``backpropagate``, pages drawn from the example site, three model calls per expansion), served by
-the real search API (uvicorn, SQLite) and opened in headless Chromium with the token already in
-the tab's sessionStorage. Time to first draw = navigation start to the frame after the tree is
+``backpropagate``, pages drawn from the example site, a policy call per expansion and a
+world-model and a reward call per child), served by the real search API (uvicorn, SQLite) and
+opened in headless Chromium with the token already in the tab's sessionStorage. Time to first draw = navigation start to the frame after the tree is
 drawn (the page's ``window.inspector.firstDrawMs``); it includes fetching and parsing the view.
 Then, on the drawn page: a click on a node until its panel shows (its page, diff and calls come
 from the API), switching the highlighted trajectory, and one zoom step until the next frame.
@@ -21,14 +21,12 @@ import random
 import statistics
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
 if __name__ == "__main__" and not __package__:
     sys.path[0] = str(Path(__file__).resolve().parents[1])  # the project, not bench/, first
 
-import uvicorn
 from playwright.sync_api import Browser
 
 from browser_env.launch import launch_chromium
@@ -37,6 +35,7 @@ from common.db.migrate import upgrade
 from common.schemas import Usage
 from common.settings import Settings
 from example_site import load_site
+from services.local_server import LocalServer
 from services.search.api import create_app
 from services.search.inspector import InspectorQueries, standalone_html
 from services.search.jobs import BatchWrite, CallRecord, ClaimedJob, JobLifecycle, JobService
@@ -118,27 +117,6 @@ def synthetic_job(service: JobService, store: JobLifecycle, nodes: int, seed: in
         )
         iteration += 1
     return job.id
-
-
-class Server:
-    def __init__(self, app: object) -> None:
-        import socket
-
-        self.sock = socket.socket()
-        self.sock.bind(("127.0.0.1", 0))
-        self.url = f"http://127.0.0.1:{self.sock.getsockname()[1]}"
-        self.server = uvicorn.Server(uvicorn.Config(app, log_level="warning"))
-        self.thread = threading.Thread(target=self.server.run, kwargs={"sockets": [self.sock]}, daemon=True)
-
-    def __enter__(self) -> Server:
-        self.thread.start()
-        while not self.server.started:
-            time.sleep(0.02)
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.server.should_exit = True
-        self.thread.join(timeout=10)
 
 
 CLICK_JS = """async (id) => {
@@ -228,7 +206,7 @@ def main() -> None:
         build_s = time.perf_counter() - started
         standalone = Path(tmp) / "big.html"
         standalone.write_text(page, encoding="utf-8")
-        with Server(create_app(settings, service=service)) as server, launch_chromium() as running:
+        with LocalServer(create_app(settings, service=service)) as server, launch_chromium() as running:
             pages = {job: (f"{server.url}/ui/jobs/{job}", sizes[job]) for job in (small, big)}
             rows = measure(running.browser, pages, args.reps)
             context = running.browser.new_context(viewport={"width": 1500, "height": 900})
