@@ -4,8 +4,9 @@ Each tree is a seeded synthetic search stored through the real job store (claim,
 ``save_batch`` per expansion with k=3 children, values backpropagated by WebMCTS's own
 ``backpropagate``, pages drawn from the example site, a policy call per expansion and a
 world-model and a reward call per child), served by the real search API (uvicorn, SQLite) and
-opened in headless Chromium with the token already in the tab's sessionStorage. Time to first draw = navigation start to the frame after the tree is
-drawn (the page's ``window.inspector.firstDrawMs``); it includes fetching and parsing the view.
+opened in headless Chromium with the token already in the tab's sessionStorage. Time to first
+draw = navigation start to the frame after the tree is drawn (the page's
+``window.inspector.firstDrawMs``); it includes fetching and parsing the view.
 Then, on the drawn page: a click on a node until its panel shows (its page, diff and calls come
 from the API), switching the highlighted trajectory, and one zoom step until the next frame.
 The two trees' pages take turns, after one discarded warm-up load each. The standalone file of
