@@ -192,7 +192,7 @@ def main() -> None:
         settings.search.auth_token = TOKEN
         upgrade(settings.database_url)
         sessions = session_factory(make_engine(settings.database_url))
-        service = JobService(sessions, settings, enqueue=lambda _job_id: None)
+        service = JobService(sessions, settings, enqueue=lambda *_: None)
         store = JobLifecycle(sessions)
         started = time.perf_counter()
         big = synthetic_job(service, store, args.nodes, seed=1)

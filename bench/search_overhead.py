@@ -145,7 +145,7 @@ def run_once(
     )  # fmt: skip
     sessions = process_sessions(db_url)
     config = load_site().task_config()
-    service = JobService(sessions, settings, enqueue=lambda _job_id: None)
+    service = JobService(sessions, settings, enqueue=lambda *_: None)
     job = service.submit(
         JobCreate(
             objective=config["intent"],

@@ -228,6 +228,54 @@ def _capture_task_file(
     _report(outcomes, out)
 
 
+def fill_start_pages(body: bytes, auth_dir: Path, chromium: str | None) -> bytes:
+    """The task file ``websynth submit FILE`` sends: each config without a ``state`` gets its start
+    page captured first where its site answers (issue 12), the others go as they are (the API
+    skips them with the reason). Without the browser extra or Chromium, or with every config
+    already holding its page, ``body`` is returned unchanged (nothing is launched)."""
+    from services.search.tasks_io import TaskFileError, parse_task_file
+
+    try:
+        configs = parse_task_file(body)
+    except (TaskFileError, ValueError):
+        return body  # the API names the problem
+    missing = [c for c in configs if isinstance(c, dict) and not c.get("state") and c.get("start_url")]
+    if not missing:
+        return body
+    try:
+        from browser_env import BrowserEnv, EnvConfig, hosts_of
+        from browser_env.capture import capture_task_configs
+        from browser_env.launch import ChromiumNotFoundError, launch_chromium
+    except ImportError as exc:
+        err.print(
+            f"[yellow]warning:[/] {len(missing)} config(s) have no start page and the browser extra "
+            f"is not installed ({exc.name}) to capture them: `./websynth setup full`, or "
+            "`websynth capture --task-file`",
+            highlight=False,
+        )
+        return body
+    sites = _sites([])
+    hosts = (*hosts_of(sites.values()), *LOOPBACK)
+    try:
+        running = launch_chromium(chromium)
+    except ChromiumNotFoundError as exc:
+        err.print(f"[yellow]warning:[/] cannot capture the missing start pages: {exc}", highlight=False)
+        return body
+    with running:
+        env = BrowserEnv(running.browser, EnvConfig(allowed_hosts=hosts))
+        dicts = [c for c in configs if isinstance(c, dict)]
+        filled, outcomes = capture_task_configs(dicts, env, sites=sites, auth_dir=auth_dir)
+    captured = sum(o.status == "captured" for o in outcomes)
+    err.print(f"captured {captured} of {len(missing)} missing start page(s) before submitting",
+              highlight=False)  # fmt: skip
+    down = list(dict.fromkeys(o.unreachable_site for o in outcomes if o.unreachable_site))
+    if down:
+        err.print(_unreachable_advice(down), highlight=False, markup=False)
+    taken = iter(filled)  # in the file's order, so the API's reasons name the same indexes
+    out = [next(taken) if isinstance(c, dict) else c for c in configs]
+    return json.dumps(out, ensure_ascii=False).encode()
+
+
 def _report(outcomes: list[Any], out: Path) -> None:
     captured = [o for o in outcomes if o.status == "captured"]
     kept = [o for o in outcomes if o.status == "kept"]

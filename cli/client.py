@@ -1,4 +1,4 @@
-"""``websynth submit | status | show | cancel | export``: talk to a running search API.
+"""``websynth submit | status | show | cancel | retry | export``: talk to a running search API.
 
 Every mistake a user can make here ends in one readable message and a non-zero exit code, never a
 traceback: the API is down (which URL, how to start it), the token is wrong, the task file is
@@ -18,6 +18,7 @@ from typing import Any, NoReturn
 import httpx
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
@@ -119,9 +120,12 @@ class SearchApi:
         return self.request(method, path, what, **kwargs).json()
 
     @contextmanager
-    def stream(self, path: str, what: str, params: dict[str, Any]) -> Iterator[httpx.Response]:
+    def stream(
+        self, path: str, what: str, params: dict[str, Any], timeout: float | None = None
+    ) -> Iterator[httpx.Response]:
+        extra = {"timeout": timeout} if timeout is not None else {}
         try:
-            with self.http.stream("GET", path, params=params) as response:
+            with self.http.stream("GET", path, params=params, **extra) as response:
                 if not response.is_success:
                     response.read()
                 yield self._check(response, what)
@@ -230,10 +234,21 @@ def read_page(path: Path) -> str:
 
 def _progress_text(job: dict[str, Any]) -> str:
     p, cost = job["progress"], job["cost"]
-    return (
+    text = (
         f"{job['status']:<9} nodes {p['nodes']:>4}  best {p['best_value']:.2f}  "
         f"cache hits {p['cache_hits']}  tokens {cost['total_tokens']:,}"
     )
+    if job["status"] == "running" and (phase := phase_text(p)):
+        text += f"  | {escape(phase)}"
+    return text
+
+
+def phase_text(progress: dict[str, Any]) -> str:
+    """What the job is doing now and for how long, with its last model call (the REST job's phase)."""
+    from services.search.phases import describe_phase
+
+    phase = progress.get("phase")
+    return describe_phase(phase, phase.get("for_s")) if phase else ""
 
 
 BARS_UP_TO = 10  # more jobs than this share one bar
@@ -371,6 +386,12 @@ def submit(
     ),
     follow_: bool = typer.Option(False, "--follow", "-f", help="show progress until the jobs finish"),
     interval: float = typer.Option(1.0, min=0.05, help="seconds between progress polls"),
+    capture: bool = typer.Option(
+        True, help="task file: capture the start page of each config without one, where its site answers"
+    ),
+    auth_dir: Path = typer.Option(
+        Path(".auth"), help="task file: the configs' stored logins (WebArena's ./.auth)"
+    ),
     api_url: str | None = ApiOption,
     token: str | None = TokenOption,
 ) -> None:
@@ -397,6 +418,10 @@ def submit(
         else:
             assert task_file is not None
             body = read_task_file(task_file)
+            if capture:
+                from cli.capture import fill_start_pages
+
+                body = fill_start_pages(body, auth_dir, None)
     with api_session(api_url, token) as api:
         if payload is not None:
             job_ids = [api.json("POST", "/v1/jobs", "submit", json=payload | options)["id"]]
@@ -437,6 +462,20 @@ def status(
             + (f"  stop: {job['stop_reason']}" if job["stop_reason"] else ""),
             highlight=False,
         )
+        if phase := phase_text(p):
+            label = "now" if job["status"] == "running" else "last phase"
+            out.print(f"{label}: {phase}", highlight=False, markup=False)
+
+
+def lost_spend(cost: dict) -> str:
+    """The spend outside the committed batches, when there is any: a killed worker's batch, and
+    the batch in flight (``services.search.spend``)."""
+    lost, pending = cost.get("lost_tokens", 0), cost.get("pending_tokens", 0)
+    if not lost and not pending:
+        return ""
+    parts = [f"{lost:,} lost in {cost.get('lost_calls', 0)} uncommitted calls"] if lost else []
+    parts += [f"{pending:,} in flight"] if pending else []
+    return f"; spent {cost.get('spent_tokens', 0):,} ({', '.join(parts)})"
 
 
 def show(
@@ -469,6 +508,9 @@ def show(
             f"{p['trajectories']} trajectories, {p['search_time_s']:.1f} s searching",
             highlight=False,
         )
+        if phase := phase_text(p):
+            label = "now:      " if job["status"] == "running" else "ended in: "
+            out.print(f"{label}{phase}", highlight=False, markup=False)
         for note in job.get("notes") or []:
             out.print(f"note:      {note}", highlight=False, markup=False)
         table = Table(
@@ -478,7 +520,8 @@ def show(
             "prompt tokens",
             "completion tokens",
             "latency s",
-            title=f"cost: {cost['total_tokens']:,} tokens in {cost['model_calls']} model calls",
+            title=f"cost: {cost['total_tokens']:,} tokens in {cost['model_calls']} model calls"
+            + lost_spend(cost),
         )
         for role, c in sorted(cost["by_role"].items()):
             table.add_row(
@@ -532,6 +575,19 @@ def cancel(
         )
 
 
+def retry(
+    job_id: str = typer.Argument(..., help="the job's id, or its start (the 8 characters progress prints)"),
+    api_url: str | None = ApiOption,
+    token: str | None = TokenOption,
+) -> None:
+    """Re-queue a failed or stranded job; it resumes from the tree it has (POST /v1/jobs/{id}/retry)."""
+    with api_session(api_url, token) as api:
+        job_id = resolve_job_id(api, job_id)
+        job = api.json("POST", f"/v1/jobs/{job_id}/retry", f"job {job_id}")
+        last = (job.get("history") or [{}])[-1].get("reason", "")
+        out.print(f"job {job['id']}: {job['status']} ({last})", highlight=False)
+
+
 def export(
     job_id: str | None = typer.Argument(None, help="one job's samples (default: every job's)"),
     output: Path = typer.Option(..., "--output", "-o", help="the JSONL file to write"),
@@ -539,37 +595,149 @@ def export(
     min_value: float | None = typer.Option(
         None, min=0.0, max=1.0, help="only trajectories at least this valuable (values are in [0, 1])"
     ),
+    max_tokens: int | None = typer.Option(
+        None,
+        min=16,
+        help="fit every record into this many tokens (page text is cut, never the system prompt or "
+        "the answer; a record that cannot fit is dropped and counted); needs --tokenizer",
+    ),
+    tokenizer: Path | None = typer.Option(
+        None, help="tokenizer folder to count tokens with (the base model you will train)"
+    ),
+    unfinished: bool = typer.Option(
+        False, "--unfinished", help="also export trajectories that do not end in stop (left out by default)"
+    ),
     api_url: str | None = ApiOption,
     token: str | None = TokenOption,
 ) -> None:
-    """Write SFT samples (chat JSONL: system, user, assistant) of one job or all jobs to a file."""
+    """Write SFT samples (chat JSONL: system, user, assistant) of one job or all jobs to a file,
+    with a dataset card (README.md, dataset_info.json for LLaMA-Factory) beside it."""
     with user_errors():
         if kind not in (None, "valuable", "rollback"):
             raise CliError(f"--kind must be valuable or rollback, not {kind!r}", EXIT_INPUT)
         check_output_file(output, "--output")
-    params = {k: v for k, v in {"kind": kind, "min_value": min_value}.items() if v is not None}
+        count = export_counter(max_tokens, tokenizer)
+        from training.card import card_conflict, export_card
+
+        if conflict := card_conflict(output.parent):
+            raise CliError(conflict, EXIT_INPUT)
+    from services.search.trajectories import ExportStats, fit_records, jsonl_line
+
+    chosen = {"kind": kind, "min_value": min_value, "unfinished": unfinished or None}
+    params = {k: v for k, v in chosen.items() if v is not None}
     path = f"/v1/jobs/{job_id}/export.jsonl" if job_id else "/v1/export.jsonl"
     what = f"job {job_id}" if job_id else "export"
     partial = output.with_name(output.name + ".part")
-    count = 0
+    stats = ExportStats()
     try:
-        with api_session(api_url, token) as api, api.stream(path, what, params) as response:
-            with partial.open("w", encoding="utf-8") as f:
-                for line in response.iter_lines():
-                    if line.strip():
-                        f.write(line + "\n")
-                        count += 1
+        with api_session(api_url, token) as api:
+            with api.stream(path, what, params, timeout=600.0) as response:
+                stats.unfinished = int(response.headers.get("X-Websynth-Unfinished", 0))
+                with partial.open("w", encoding="utf-8") as f:
+                    try:
+                        records = _export_records(response.iter_lines(), output)
+                        for record in fit_records(records, stats, max_tokens=max_tokens, count=count):
+                            f.write(jsonl_line(record))
+                    except httpx.RemoteProtocolError as exc:  # the server dropped the stream midway
+                        raise CliError(
+                            f"the search API at {api.url} stopped the export after {stats.total} "
+                            f"samples ({exc}); {output} not written: its log says why (often its database)",
+                            EXIT_REFUSED,
+                        ) from exc
+            settings = {j: api.json("GET", f"/v1/jobs/{j}", f"job {j}")["settings"] for j in stats.jobs}
             partial.replace(output)
     finally:
         partial.unlink(missing_ok=True)
-    out.print(f"wrote {count} SFT samples to {output}", highlight=False)
-    if count == 0:
+    card = export_card(
+        output,
+        stats,
+        job_settings=settings,
+        tokenizer=str(tokenizer) if tokenizer else None,
+        max_tokens=max_tokens,
+    )
+    print_export_summary(output, stats, card, max_tokens, params)
+
+
+def export_counter(max_tokens: int | None, tokenizer: Path | None) -> Callable[[list[dict]], int] | None:
+    """The token counter of ``--tokenizer`` (``CliError`` when it cannot be loaded)."""
+    if max_tokens is not None and tokenizer is None:
+        raise CliError("--max-tokens needs --tokenizer (the base model's tokenizer folder)", EXIT_INPUT)
+    if tokenizer is None:
+        return None
+    if not tokenizer.is_dir():
+        raise CliError(f"--tokenizer {tokenizer} is not a folder", EXIT_INPUT)
+    from common.prompts.fit import FitError, load_token_counter
+
+    try:
+        return load_token_counter(tokenizer)
+    except ImportError as exc:
+        raise CliError(
+            f"--tokenizer needs transformers ({exc.name} is missing): run `./websynth setup full`", EXIT_INPUT
+        ) from None
+    except FitError as exc:
+        raise CliError(str(exc), EXIT_INPUT) from None
+
+
+def print_export_summary(
+    output: Path, stats: Any, card: Path, max_tokens: int | None, params: dict[str, Any]
+) -> None:
+    kinds = ", ".join(f"{n} {k}" for k, n in sorted(stats.counts.items()))
+    wrote = f"wrote {stats.total} SFT samples to {output}" + (f" ({kinds})" if kinds else "")
+    out.print(wrote, highlight=False)
+    if max_tokens is not None:
+        dropped = sum(stats.dropped.values())
+        out.print(
+            f"fitted to {max_tokens} tokens: {stats.fitted} cut, {dropped} dropped (cannot fit)",
+            highlight=False,
+        )
+    elif stats.longest_tokens is not None:
+        out.print(
+            f"longest record: {stats.longest_tokens} tokens; set the trainer's max_length at least this "
+            "high, or export with --max-tokens N to fit every record",
+            highlight=False,
+        )
+    elif stats.total:
+        out.print(
+            f"longest record: {stats.longest_chars} characters; pass --tokenizer to count its tokens "
+            "(a trainer's max_length shorter than a record cuts its answer off)",
+            highlight=False,
+        )
+    if stats.unfinished:
+        out.print(
+            f"left out {stats.unfinished} unfinished trajectories (no stop at the end; "
+            "--unfinished keeps them)",
+            highlight=False,
+        )
+    out.print(f"dataset card: {card} (and {card.with_name('dataset_info.json')})", highlight=False)
+    if stats.total == 0:
         filters = " ".join(f"--{k.replace('_', '-')} {v}" for k, v in params.items())
         reason = f"no trajectory passes {filters}" if filters else "the jobs have no trajectories (yet)"
         err.print(f"[yellow]warning:[/] no samples: {reason}", highlight=False)
 
 
+def _export_records(lines: Iterator[str], output: Path) -> Iterator[dict]:
+    """The records of an export stream; the server's ``export_cut`` marker is an error, so a file
+    the database cut short is never written as if whole."""
+    for line in lines:
+        if not line.strip():
+            continue
+        if line.startswith('{"error"') and (cut := export_cut(line)):
+            raise CliError(f"{cut}; {output} not written, run the export again", EXIT_REFUSED)
+        yield json.loads(line)
+
+
+def export_cut(line: str) -> str | None:
+    """The server's reason when ``line`` is the marker of an export the database cut short."""
+    try:
+        record = json.loads(line)
+    except ValueError:
+        return None
+    if isinstance(record, dict) and record.get("kind") == "export_cut" and "messages" not in record:
+        return str(record.get("error", "the export was cut short"))
+    return None
+
+
 def register(app: typer.Typer, *_: typer.Typer) -> None:
-    """Add ``submit``, ``status``, ``show``, ``cancel`` and ``export`` to ``websynth``."""
-    for command in (submit, status, show, cancel, export):
+    """Add ``submit``, ``status``, ``show``, ``cancel``, ``retry`` and ``export`` to ``websynth``."""
+    for command in (submit, status, show, cancel, retry, export):
         app.command(command.__name__)(command)

@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 import typer
+from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -47,8 +48,11 @@ from services.local_server import LocalServer
 from services.search.environment import RunnerEnvironment, job_environment, memory_page_cache
 from services.search.inspector import InspectorQueries, standalone_html
 from services.search.jobs import JobService
+from services.search.phases import describe_phase
 from services.search.runner import run_job
 from services.search.schemas import JobCreate
+from services.search.trajectories import ExportStats
+from training.card import card_conflict, export_card
 
 SCRIPTS = "example_site.scripted"
 SMOLLM2 = "SmolLM2-135M-Instruct"
@@ -227,13 +231,13 @@ async def run_with_progress(
             job = service.get(job_id)
             p = job.progress
             done = runner.done()
-            bars.update(
-                task,
-                total=p.iterations if done else iterations,
-                completed=p.iterations,
-                info=f"nodes {p.nodes} · best {p.best_value:.2f} · cache hits {p.cache_hits} · "
-                f"tokens {job.cost.total_tokens:,}",
+            info = (
+                f"nodes {p.nodes} · best {p.best_value:.2f} · cache hits {p.cache_hits} · "
+                f"tokens {job.cost.total_tokens:,}"
             )
+            if not done and p.phase is not None:  # what it is doing (a SmolLM2 call takes a minute)
+                info += " · " + escape(describe_phase(p.phase.model_dump(), p.phase.for_s))
+            bars.update(task, total=p.iterations if done else iterations, completed=p.iterations, info=info)
             if done:
                 break
             await asyncio.sleep(0.2)
@@ -270,12 +274,15 @@ def write_outputs(
     }
     tree_path.write_text(json.dumps(document, indent=1, ensure_ascii=False) + "\n", encoding="utf-8")
     sft_path = out_dir / "sft.jsonl"
-    count = 0
+    stats = ExportStats()
     with sft_path.open("w", encoding="utf-8") as f:
-        for line in service.export_lines(job_id=job_id):
-            if line.strip():
-                f.write(line if line.endswith("\n") else line + "\n")
-                count += 1
+        for line in service.export_lines(job_id=job_id, stats=stats):
+            f.write(line)
+    count = stats.total
+    if conflict := card_conflict(out_dir):
+        out.print(f"no dataset card written: {conflict}", highlight=False)
+    else:
+        export_card(sft_path, stats, job_settings={job_id: job.settings})
     page_path = out_dir / "inspector.html"
     page_path.write_text(standalone_html(InspectorQueries(service), job_id), encoding="utf-8")
     return tree_path, sft_path, count, page_path
@@ -297,6 +304,9 @@ def print_summary(
         f"nodes expanded {sum(1 for n in tree if n['expanded'])}",
         highlight=False,
     )
+    # the progress bar's "best": the highest reward any node got (the trajectory below carries the
+    # search's value along its path, a mean, which is why it can be lower)
+    out.print(f"best value:      {p.best_value:.2f} (the best node's reward)", highlight=False)
     out.print(
         f"page cache:      {p.cache_hits} hits, {p.cache_misses} misses, "
         f"{p.cache_saved} world-model calls saved",
@@ -308,7 +318,12 @@ def print_summary(
         + (f", {cost.model_failures} failed" if cost.model_failures else ""),
         highlight=False,
     )
-    out.print(f"trajectories:    {len(valuable)} valuable, {rollback} rollback", highlight=False)
+    unfinished = sum(1 for t in trajectories if not t.finished)
+    out.print(
+        f"trajectories:    {len(valuable)} valuable, {rollback} rollback"
+        + (f" ({unfinished} unfinished: no stop at the end, left out of sft.jsonl)" if unfinished else ""),
+        highlight=False,
+    )
     title, actions, value = choose_best([t.model_dump() for t in valuable], lambda: tree)
     print_actions(title, actions, value)
     if actions and actions[-1].startswith("stop"):
@@ -330,6 +345,9 @@ def print_summary(
     out.print(
         f"SFT data (JSONL): {sft_path.resolve()} ({samples} chat samples)", highlight=False, markup=False
     )
+    card = sft_path.with_name("README.md")
+    if card.is_file():
+        out.print(f"dataset card:     {card.resolve()} (+ dataset_info.json)", highlight=False, markup=False)
     out.print(f"database:         {db.resolve()}", highlight=False, markup=False)
 
 
@@ -390,7 +408,7 @@ def demo(
         db.unlink(missing_ok=True)  # a fresh database per run: the files describe this run only
         upgrade(settings.database_url)
         sessions = session_factory(make_engine(settings.database_url))
-        service = JobService(sessions, settings, enqueue=lambda _job_id: None)
+        service = JobService(sessions, settings, enqueue=lambda *_: None)
         with ExitStack() as stack:
             start_services(stack, settings, ports)
             job = service.submit(

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from cli import capture, client, collect, dataset, demo, eval_bench, ops, serve, train
+from cli import capture, client, collect, dataset, demo, eval_bench, ops, pipeline, serve, train
 from cli import eval as eval_cli
 
 app = typer.Typer(
@@ -24,6 +24,7 @@ dataset.register(app)
 train.register(app)
 demo.register(app)
 eval_cli.register(app)
+pipeline.register(app)
 eval_bench.register(eval_cli.eval_app)
 
 if __name__ == "__main__":

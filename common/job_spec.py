@@ -13,7 +13,7 @@ one signature the same way):
 
 from __future__ import annotations
 
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model
 
@@ -44,10 +44,53 @@ class JobSpec(BaseModel):
     )
     # trajectory extraction
     trajectory_threshold: float = Field(
-        0.7, ge=0.0, le=1.0, description="a node this valuable ends a valuable trajectory"
+        0.7,
+        ge=0.0,
+        le=1.0,
+        description="a node this valuable ends a valuable trajectory (0.7 admits a score of 4 of 5; "
+        "the authors' released code keeps leaves at 4.75 of 5, i.e. 0.9375 here)",
     )
-    failure_threshold: float = Field(0.5, ge=0.0, le=1.0, description="a scored sibling below this failed")
+    failure_threshold: float = Field(
+        0.5, ge=0.0, le=1.0, description="a scored sibling below this failed (gives a rollback trajectory)"
+    )
+    closing_step: bool = Field(
+        True,
+        description="ask the policy once, on the last page of a valuable trajectory that does not end "
+        "in stop, for its closing stop [answer]; without one the trajectory is unfinished",
+    )
+    comparer: Literal["text", "judge"] = Field(
+        "text",
+        description="what decides that two sibling actions are redundant when pruning: the text "
+        "heuristic (offline) or the reward judge's compare verb (the paper's LLM judgement)",
+    )
     reflection_concurrency: int = Field(8, ge=1, le=64, description="rollback reflections in flight")
+    # the model calls: null keeps the role's own setting (WEBSYNTH_<ROLE>__LLM__TIMEOUT_S, ...), so a
+    # job on a slow CPU model can ask for longer calls and shorter replies without a restart
+    policy_timeout_s: float | None = Field(
+        None, gt=0, le=24 * 3600, description="seconds the worker waits for one policy call"
+    )
+    world_model_timeout_s: float | None = Field(
+        None, gt=0, le=24 * 3600, description="seconds the worker waits for one world-model call"
+    )
+    reward_timeout_s: float | None = Field(
+        None, gt=0, le=24 * 3600, description="seconds the worker waits for one reward call"
+    )
+    policy_max_tokens: int | None = Field(None, ge=1, le=65_536, description="tokens per policy reply")
+    world_model_max_tokens: int | None = Field(
+        None, ge=1, le=65_536, description="tokens per world-model reply (a whole page)"
+    )
+    reward_max_tokens: int | None = Field(None, ge=1, le=65_536, description="tokens per reward reply")
+    policy_samples: int | None = Field(
+        None, ge=1, le=64, description="policy replies sampled per round (at least k are asked)"
+    )
+    policy_rounds: int | None = Field(
+        None, ge=1, le=10, description="policy rounds while fewer than k distinct valid actions came"
+    )
+
+    def timeout_for(self, role: str) -> float | None:
+        """The job's limit on one call of ``role`` (policy, world_model or reward); None: the role's."""
+        name = "reward" if role == "reflection" else role
+        return getattr(self, f"{name}_timeout_s", None)
 
 
 def _optional(name: str, base: type[BaseModel], doc: str) -> type[BaseModel]:

@@ -60,6 +60,11 @@ class PolicyRequest(BaseModel):
     k: int | None = Field(default=None, ge=1, le=32, description="distinct candidates wanted")
     seed: Seed | None = None
     temperature: float | None = Field(default=None, ge=0.0, le=2.0)
+    max_tokens: int | None = Field(
+        default=None, ge=1, le=65_536, description="tokens per reply (null: the role's setting)"
+    )
+    samples: int | None = Field(default=None, ge=1, le=64, description="replies per round (null: the role's)")
+    rounds: int | None = Field(default=None, ge=1, le=10, description="rounds at most (null: the role's)")
 
 
 class Candidate(BaseModel):
@@ -102,6 +107,9 @@ class WorldModelRequest(BaseModel):
         description="predict: the reply so far (predict_url's), continued to the page instead of "
         "predicting from scratch",
     )
+    max_tokens: int | None = Field(
+        default=None, ge=1, le=65_536, description="tokens per reply (null: the role's setting)"
+    )
 
 
 class WorldModelResponse(BaseModel):
@@ -135,6 +143,9 @@ class RewardRequest(BaseModel):
     observation: str = Field(min_length=1, description="the page the last action led to")
     url: str = ""
     seed: Seed | None = None
+    max_tokens: int | None = Field(
+        default=None, ge=1, le=65_536, description="tokens per reply (null: the role's setting)"
+    )
 
 
 class RewardResponse(BaseModel):
@@ -158,6 +169,7 @@ class BatchItemResult(BaseModel, Generic[T]):
     ok: bool
     result: T | None = None
     error: str | None = None
+    usage: Usage | None = Field(default=None, description="a failed item: the tokens it spent anyway")
 
 
 class BatchResponse(BaseModel, Generic[T]):
@@ -170,6 +182,8 @@ class ErrorBody(BaseModel):
 
     detail: str
     kind: str = "error"
+    # tokens the model spent before the failure (a reply that could not be parsed still cost them)
+    usage: Usage | None = None
 
 
 # --- rollback reflection (served by the reward service: the same judge model that scores steps) ----
@@ -187,9 +201,41 @@ class ReflectionRequest(BaseModel):
     failed_observation: str = Field(min_length=1, description="the page the failed action led to")
     failed_url: str = ""
     seed: Seed | None = None
+    max_tokens: int | None = Field(
+        default=None, ge=1, le=65_536, description="tokens per reply (null: the role's setting)"
+    )
 
 
 class ReflectionResponse(BaseModel):
     reflection: str = Field(min_length=1)
+    usage: Usage = Field(default_factory=Usage)
+    prompt_version: str = ""
+
+
+# --- redundancy of two sibling actions (served by the reward service: the paper asks GPT-4) -------
+
+
+class ComparedAction(BaseModel):
+    """One of two sibling actions, with the page it led to (the world model's prediction)."""
+
+    action: str = Field(min_length=1)
+    observation: str = ""
+    url: str = ""
+
+
+class CompareRequest(BaseModel):
+    """Two actions proposed on one page: are they redundant (pruning merges one into the other)?"""
+
+    objective: str = ""
+    page: str = Field("", description="the page both actions were proposed on")
+    url: str = Field("", description="that page's URL")
+    a: ComparedAction
+    b: ComparedAction
+    seed: Seed | None = None
+
+
+class CompareResponse(BaseModel):
+    redundant: bool
+    reason: str = ""
     usage: Usage = Field(default_factory=Usage)
     prompt_version: str = ""

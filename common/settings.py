@@ -27,7 +27,11 @@ class BackendSettings(BaseModel):
     # openai: the server's base URL (ending in /v1) and key.
     base_url: str = "http://127.0.0.1:8000/v1"
     api_key: str = "EMPTY"
-    timeout_s: float = 120.0
+    # seconds one model call may take: the service's wait on its model server, and the worker's
+    # default wait on the service (a job may set its own: JobSpec.policy_timeout_s, ...). A timeout
+    # is not retried (the connection is closed, which cancels the request on a serving engine);
+    # max_retries covers refused connections, 429 and 5xx.
+    timeout_s: float = 300.0
     max_retries: int = 3
     # transformers / vllm: a local checkpoint directory, optional GGUF file name and LoRA adapter path.
     model_path: str | None = None
@@ -85,13 +89,27 @@ class SearchSettings(JobSpec):
     port: int = 8100
     auth_token: str | None = None
     max_request_bytes: int = 64 * 1024 * 1024  # a whole WebArena config file with its start pages
+    # one start page (a WebArena accessibility tree is tens to hundreds of KiB; 4 MB+ pages used to
+    # be accepted and then "succeed" with one node) and the jobs one bulk submit may create
+    max_start_page_bytes: int = 2 * 1024 * 1024
+    max_bulk_jobs: int = 1000
     cache_scope: Literal["job", "shared"] = "job"
     cache_ttl_s: int = 7 * 24 * 3600
     cache_namespace: str = "websynth"  # prefix of the page cache's Redis keys
     # longer than the longest job: a message whose worker died is redelivered after this
     visibility_timeout_s: int = 12 * 3600
     queue: str = "websynth.search"  # the Celery queue jobs are sent to and workers consume
-    max_attempts: int = 5  # deliveries of one job before it is failed as a poison message
+    # deliveries in a row that died at the same iteration before the job is failed as poison (a
+    # delivery that got further, or a requeue after an outage, starts the count again)
+    max_attempts: int = 5
+    # the reconciler (services.search.jobs.reconciler), a loop in the API process: every
+    # reconcile_interval_s (0: off) it re-queues a queued job whose message the broker no longer
+    # holds (queued longer than queued_grace_s with an empty queue) and a running job whose worker
+    # sent no heartbeat for lease_timeout_s, at most max_requeues times before failing it
+    reconcile_interval_s: float = 30.0
+    queued_grace_s: float = 120.0
+    lease_timeout_s: float = 120.0
+    max_requeues: int = 3
     # how long a job waits at its start for a model service that does not answer (a restart)
     service_wait_s: float = 300.0
     # an iteration whose model call found its service unavailable is rerun (after a backoff that

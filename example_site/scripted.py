@@ -13,7 +13,8 @@ the paper's reply format, so the services parse these replies exactly as they pa
   leaves the page as it was (a click on something that does not navigate).
 - ``reward``: "Reason: ...\\nScore: N" graded by progress toward the answer. The reward service
   also asks the same model for rollback reflections; those get a reflection ending in
-  ``go_back``.
+  ``go_back``; and for pruning's redundancy judgements (``compare``): two actions are redundant
+  when they are of one kind and led to the same page of the site.
 
 A page the site does not have (a real model upstream invented it) still gets an answer: the
 policy clicks links the page shows, the world model keeps the page, the reward gives 1. A task
@@ -31,7 +32,7 @@ from common.actions import ActionParseError, ActionType, parse_action
 from common.llm.base import LLMRequestError
 from common.observation import parse_observation
 from common.prompts.template import Message
-from common.prompts.templates import POLICY, REFLECTION, REWARD, WORLD_MODEL
+from common.prompts.templates import COMPARE, POLICY, REFLECTION, REWARD, WORLD_MODEL
 from example_site import Page, Site, Transition, load_site
 
 _LAST_STATE = "\nThe current web page's accessibility tree of the last state:\n"
@@ -46,7 +47,13 @@ def _user(messages: list[Message], template_system: str, role: str) -> str:
     return next(m["content"] for m in reversed(messages) if m["role"] == "user")
 
 
-_SECTIONS = {"policy": "POLICY", "world model": "WORLD_MODEL", "reward": "REWARD", "reflection": "REWARD"}
+_SECTIONS = {
+    "policy": "POLICY",
+    "world model": "WORLD_MODEL",
+    "reward": "REWARD",
+    "reflection": "REWARD",
+    "compare": "REWARD",
+}
 
 
 def _check_task(site: Site, objective: str | None, role: str) -> None:
@@ -261,11 +268,28 @@ def _reflection_reply(user: str, site: Site) -> str:
     )
 
 
+def _compare_reply(user: str, site: Site) -> str:
+    def side(name: str, end: str) -> tuple[str, Page | None]:
+        action = _between(user, f"\n\nACTION {name}:\n", f"\nNEXT WEB PAGE AFTER ACTION {name}:\n").strip()
+        page, url = _split_url(_between(user, f"\nNEXT WEB PAGE AFTER ACTION {name}:\n", end))
+        return action, _identify(site, page, url)
+
+    (action_a, page_a), (action_b, page_b) = side("A", "\n\nACTION B:\n"), side("B", "\n\nAre action A")
+    kind_a, kind_b = action_a.split(" ", 1)[0], action_b.split(" ", 1)[0]
+    if page_a is not None and page_b is not None and page_a.url == page_b.url and kind_a == kind_b:
+        return f"Reason: Both {kind_a} actions lead to '{_short(page_a.title)}'.\nRedundant: yes"
+    return "Reason: The two actions do different things or lead to different pages.\nRedundant: no"
+
+
 def reward(messages: list[Message], *, n: int, seed: int | None, temperature: float) -> list[str]:
-    """A "Reason: ... / Score: N" grade, or a rollback reflection when asked for one."""
+    """A "Reason: ... / Score: N" grade, a rollback reflection or a redundancy judgement."""
     del seed, temperature
     site = load_site()
     system = messages[0].get("content") if messages else None
+    if system == COMPARE.system:
+        user = _user(messages, COMPARE.system, "compare")
+        _check_task(site, _objective(user, "OBJECTIVE:\n", "\n\nWEB PAGE:\n"), "compare")
+        return [_compare_reply(user, site)] * n
     if system == REFLECTION.system:
         user = _user(messages, REFLECTION.system, "reflection")
         _check_task(site, _objective(user, "OBJECTIVE:\n", "\n\nTRAJECTORY:\n"), "reflection")

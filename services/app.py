@@ -11,11 +11,12 @@ runs ``app_from_settings``; ``uvicorn --factory services.app:policy_from_env`` (
 # ``_add_verb`` at runtime, and they refer to the verb's request and response models.
 
 import asyncio
+import logging
 from contextlib import asynccontextmanager
 from functools import partial
 from typing import Any
 
-from fastapi import Depends, FastAPI
+from fastapi import Depends, FastAPI, Request
 from fastapi.responses import Response
 from prometheus_client import CONTENT_TYPE_LATEST
 
@@ -28,14 +29,18 @@ from services.http import (
     MetricsMiddleware,
     ServiceMetrics,
     bearer_auth,
+    error_response,
     install_error_handlers,
     item_error,
+    unless_client_leaves,
 )
 from services.policy.role import Policy
 from services.reward.role import Reward
 from services.roles import RoleError
 from services.verbs import ROLES, Verb
 from services.world_model.role import WorldModel
+
+log = logging.getLogger(__name__)
 
 ROLE_CLASSES: dict[str, Any] = {"policy": Policy, "world_model": WorldModel, "reward": Reward}
 
@@ -71,9 +76,21 @@ def create_app(role: str, obj: Any, settings: ServiceSettings) -> FastAPI:
     )
     install_error_handlers(app, metrics)
 
-    @app.get("/healthz", tags=["ops"])
-    async def healthz() -> dict[str, str]:
+    @app.get("/healthz", tags=["ops"], responses={503: {"model": ErrorBody, "description": "not ready"}})
+    async def healthz() -> Any:
+        """Ready: the process is up and its backend can answer (an OpenAI-compatible server whose
+        model is loaded; in-process backends always can). The worker waits on this before a job."""
+        probe = getattr(backend, "ready", None)
+        problem = await probe() if probe is not None else None
+        if problem is not None:
+            detail = f"the {spec.label} service is up but its backend cannot answer: {problem}"
+            return error_response(503, detail, "not_ready", headers={"Retry-After": "5"})
         return {"status": "ok", "role": role, "backend": backend.name, "model": backend.model}
+
+    @app.get("/healthz/live", tags=["ops"])
+    async def live() -> dict[str, str]:
+        """Live: the process answers, whatever its backend does (a restart is not needed)."""
+        return {"status": "ok", "role": role}
 
     @app.get("/metrics", tags=["ops"], response_class=Response)
     async def prometheus() -> Response:
@@ -90,7 +107,11 @@ def create_app(role: str, obj: Any, settings: ServiceSettings) -> FastAPI:
 def _add_verb(
     app: FastAPI, verb: Verb, call: Any, settings: ServiceSettings, metrics: ServiceMetrics
 ) -> None:
-    """The single and the batch route of one verb; a batch fails only the items that fail."""
+    """The single and the batch route of one verb; a batch fails only the items that fail.
+
+    Both cancel their work when the client disconnects (a worker's call timeout closes the
+    connection): the model call behind it is cancelled too, down to the model server, so a call
+    the worker gave up on never keeps the model busy."""
     auth = [Depends(bearer_auth(settings.auth_token))]
     request_model: Any = verb.request
     response_model: Any = verb.response
@@ -98,27 +119,33 @@ def _add_verb(
     batch_response: Any = verb.batch_response
     item_result: Any = verb.item_result
 
-    async def single(req: request_model) -> response_model:
-        resp = await call(req)
+    async def single(req: request_model, request: Request) -> response_model:
+        resp, gone = await unless_client_leaves(request, call(req))
+        if gone:
+            return left(request)
         metrics.add_usage(resp.usage)
         return resp
 
-    async def batch(req: batch_request) -> batch_response:
+    async def batch(req: batch_request, request: Request) -> batch_response:
         if len(req.items) > settings.max_batch:
             raise ApiError(
                 413, f"batch of {len(req.items)} items exceeds the limit of {settings.max_batch}", "too_large"
             )
         # concurrently: the backend batches or queues them as it can
-        outcomes = await asyncio.gather(*(call(item) for item in req.items), return_exceptions=True)
+        work = asyncio.gather(*(call(item) for item in req.items), return_exceptions=True)
+        outcomes, gone = await unless_client_leaves(request, work)
+        if gone or outcomes is None:
+            return left(request)
         results = []
         usage = Usage()
         for outcome in outcomes:
             if isinstance(outcome, BaseException):
                 if not isinstance(outcome, Exception):  # cancellation and the like are not item errors
                     raise outcome
-                if isinstance(outcome, RoleError):
-                    usage = usage + outcome.usage
-                results.append(item_result(ok=False, error=item_error(outcome, metrics)))
+                spent = outcome.usage if isinstance(outcome, RoleError) else None
+                if spent is not None:
+                    usage = usage + spent
+                results.append(item_result(ok=False, error=item_error(outcome, metrics), usage=spent))
             else:
                 metrics.add_usage(outcome.usage)
                 usage = usage + outcome.usage
@@ -139,6 +166,12 @@ def _add_verb(
             responses=ERROR_RESPONSES,
             tags=[verb.name],
         )
+
+
+def left(request: Request) -> Response:
+    """The answer to a request whose client disconnected (nobody reads it; the log and metrics do)."""
+    log.info("%s %s: the client disconnected; its model call was cancelled", request.method, request.url.path)
+    return error_response(499, "the client closed the connection; the call was cancelled", "cancelled")
 
 
 def app_from_settings(role: str, settings: ServiceSettings) -> FastAPI:

@@ -2,8 +2,10 @@
 ``call_batch(verb, requests)`` for any verb of ``services.verbs``, plus ``health()``.
 
 A caller (the search worker) needs to tell apart "my request was wrong" (fix the caller), "the
-model misbehaved" (mark the node unexpandable, go on) and "the service is down" (retry the job
-later); each is its own ``ServiceError`` subclass carrying the server's ``detail``.
+model misbehaved" (mark the node unexpandable, go on), "the service is down" (retry the job
+later) and "the model is slower than the limit" (raise the limit: retrying cannot help); each is
+its own ``ServiceError`` subclass carrying the server's ``detail``. A failure the model spent
+tokens on carries them (``usage``), so the job's cost counts them.
 """
 
 from __future__ import annotations
@@ -16,18 +18,21 @@ from typing import Any, Self
 import httpx
 from pydantic import BaseModel, ValidationError
 
-from common.schemas import ErrorBody
+from common.schemas import ErrorBody, Usage
 from services.verbs import ROLES, Verb
 
 
 class ServiceError(RuntimeError):
     """A model service did not give a usable answer; ``detail`` is the server's reason."""
 
-    def __init__(self, detail: str, *, status: int | None = None, kind: str = "error") -> None:
+    def __init__(
+        self, detail: str, *, status: int | None = None, kind: str = "error", usage: Usage | None = None
+    ) -> None:
         super().__init__(f"{kind} ({status}): {detail}" if status is not None else f"{kind}: {detail}")
         self.detail = detail
         self.status = status
         self.kind = kind
+        self.usage = usage or Usage()
 
 
 class BadRequestError(ServiceError):
@@ -46,6 +51,16 @@ class ServiceUnavailableError(ServiceError):
     """The service or its backend could not be reached, timed out, or was unavailable (503, 502/504)."""
 
 
+class ServiceTimeoutError(ServiceError):
+    """No answer within a time limit: the client's own (``limit_s`` set: it closed the connection,
+    so the service cancels the call) or the service's backend's (a 504 ``timeout``, whose detail
+    names the service's setting). Never retried: the same call would take as long again."""
+
+    def __init__(self, detail: str, *, limit_s: float | None = None, status: int | None = None) -> None:
+        super().__init__(detail, status=status, kind="timeout")
+        self.limit_s = limit_s
+
+
 class BatchItemError(ServiceError):
     """One item of a batch failed on the server; the other items are unaffected."""
 
@@ -55,10 +70,12 @@ def _error_for(response: httpx.Response) -> ServiceError:
     (a proxy's 502 page), so it never counts as the model's fault."""
     try:
         body = ErrorBody.model_validate_json(response.content)
-        detail, kind = body.detail, body.kind
+        detail, kind, usage = body.detail, body.kind, body.usage
     except ValidationError:
-        detail, kind = response.text[:500] or response.reason_phrase, "http"
+        detail, kind, usage = response.text[:500] or response.reason_phrase, "http", None
     status = response.status_code
+    if kind == "timeout":
+        return ServiceTimeoutError(detail, status=status)
     if status == 401:
         cls: type[ServiceError] = UnauthorizedError
     elif status == 502 and kind == "model_output":
@@ -69,13 +86,17 @@ def _error_for(response: httpx.Response) -> ServiceError:
         cls = BadRequestError
     else:
         cls = ServiceError
-    return cls(detail, status=status, kind=kind)
+    return cls(detail, status=status, kind=kind, usage=usage)
 
 
-def _item_error(message: str) -> BatchItemError:
+def _item_error(message: str, usage: Usage | None = None) -> ServiceError:
     """Batch item errors read ``<kind>: <detail>`` (see ``services.http.item_error``)."""
     kind, sep, detail = message.partition(": ")
-    return BatchItemError(detail, kind=kind) if sep else BatchItemError(message)
+    if not sep:
+        return BatchItemError(message, usage=usage)
+    if kind == "timeout":
+        return ServiceTimeoutError(detail)
+    return BatchItemError(detail, kind=kind, usage=usage)
 
 
 class ServiceClient:
@@ -83,7 +104,10 @@ class ServiceClient:
 
     Connection failures and unavailability (503, or a 502/504 from a proxy in between) are retried
     ``retries`` times with exponential backoff; a 502 for malformed model output is not (the server
-    already retried the model), nor is a timeout (the server may still be working on it).
+    already retried the model), nor is a timeout: the client's own closes the connection, which
+    cancels the call on the service (and its model call on the model server), and it raises
+    ``ServiceTimeoutError`` with the limit, as does the service's 504 ``timeout``. ``timeout`` is the
+    per-call limit (the role's ``LLM__TIMEOUT_S``, or the job's ``<role>.timeout_s``).
     """
 
     def __init__(
@@ -102,6 +126,7 @@ class ServiceClient:
         )
         self._retries = retries
         self._backoff_s = backoff_s
+        self.timeout_s = timeout
 
     async def __aenter__(self) -> Self:
         return self
@@ -123,9 +148,10 @@ class ServiceClient:
             try:
                 response = await self._http.request(method, path, content=content, headers=headers)
             except httpx.TimeoutException as exc:
-                raise ServiceUnavailableError(
-                    f"no answer from {self._http.base_url}{path} within the timeout ({type(exc).__name__})",
-                    kind="timeout",
+                raise ServiceTimeoutError(
+                    f"no answer from {self._http.base_url}{path} within {self.timeout_s:g} s "
+                    f"({type(exc).__name__}); the connection was closed, which cancels the call",
+                    limit_s=self.timeout_s,
                 ) from exc
             except httpx.TransportError as exc:
                 if last:
@@ -166,7 +192,7 @@ class ServiceClient:
             if item.ok and item.result is not None:
                 out.append(item.result)
             else:
-                out.append(_item_error(item.error or "the service gave no reason"))
+                out.append(_item_error(item.error or "the service gave no reason", item.usage))
         return out
 
 

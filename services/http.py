@@ -5,13 +5,18 @@ a validation error reads the same everywhere.
 
 Errors: every answer that is not a 2xx carries ``ErrorBody`` (``detail`` says what was wrong,
 ``kind`` says which class of problem). Bad input of any sort is a 4xx; a model that keeps
-misbehaving is a 502; a backend that cannot be reached is a 503. A 500 means a bug here.
+misbehaving is a 502 (with the tokens it spent); a backend that cannot be reached is a 503; a
+backend that did not answer within its timeout is a 504 ``timeout`` naming the setting that raises
+it. A 500 means a bug here.
 """
 
+import asyncio
+import contextlib
 import logging
 import secrets
 import time
 from collections.abc import Awaitable, Callable
+from typing import TypeVar
 
 from fastapi import Depends, FastAPI, Request
 from fastapi.exceptions import RequestValidationError
@@ -29,11 +34,12 @@ from prometheus_client import (
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from common.llm import LLMError, LLMRequestError
+from common.llm import LLMError, LLMRequestError, LLMTimeout
 from common.schemas import ErrorBody, Usage
 from services.roles import RoleError, RoleInputError
 
 log = logging.getLogger(__name__)
+T = TypeVar("T")
 
 
 class ApiError(Exception):
@@ -48,9 +54,44 @@ class ApiError(Exception):
 
 
 def error_response(
-    status: int, detail: str, kind: str, headers: dict[str, str] | None = None
+    status: int, detail: str, kind: str, headers: dict[str, str] | None = None, usage: Usage | None = None
 ) -> JSONResponse:
-    return JSONResponse(ErrorBody(detail=detail, kind=kind).model_dump(), status_code=status, headers=headers)
+    body = ErrorBody(detail=detail, kind=kind, usage=usage).model_dump(exclude_none=True)
+    return JSONResponse(body, status_code=status, headers=headers)
+
+
+# --- a client that leaves -------------------------------------------------------------------------
+
+
+async def client_gone(request: Request) -> None:
+    """Returns when the client disconnects (the body has been read: only ``http.disconnect`` is left)."""
+    while True:
+        message = await request.receive()
+        if message["type"] == "http.disconnect":
+            return
+
+
+async def unless_client_leaves(request: Request, work: Awaitable[T]) -> tuple[T | None, bool]:
+    """``(result, False)``, or ``(None, True)`` after cancelling ``work`` because the client left.
+
+    The cancelled work is awaited to its end, so whatever it held (a queue place, the model, an
+    HTTP request to the model server, which its cancellation closes) is free again when this
+    returns. The role services answer every verb this way, so a worker that gives up on a call
+    (its timeout) stops the work behind it down to the model server.
+    """
+    task = asyncio.ensure_future(work)
+    watcher = asyncio.ensure_future(client_gone(request))
+    try:
+        await asyncio.wait({task, watcher}, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        if not task.done():  # the client left, or this handler itself is being cancelled
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+        watcher.cancel()
+    if task.cancelled():
+        return None, True
+    return task.result(), False
 
 
 # --- metrics --------------------------------------------------------------------------------------
@@ -314,7 +355,12 @@ def install_error_handlers(app: FastAPI, metrics: ServiceMetrics) -> None:
     async def on_role_error(_: Request, exc: RoleError) -> JSONResponse:
         metrics.error("model_output")
         metrics.add_usage(exc.usage)
-        return error_response(502, str(exc), "model_output")
+        return error_response(502, str(exc), "model_output", usage=exc.usage)
+
+    @app.exception_handler(LLMTimeout)
+    async def on_timeout(_: Request, exc: LLMTimeout) -> JSONResponse:
+        metrics.error("timeout")
+        return error_response(504, timeout_detail(exc, metrics.role), "timeout")
 
     @app.exception_handler(LLMRequestError)
     async def on_unservable(_: Request, exc: LLMRequestError) -> JSONResponse:
@@ -342,6 +388,9 @@ def item_error(exc: BaseException, metrics: ServiceMetrics) -> str:
         metrics.add_usage(exc.usage)
     elif isinstance(exc, LLMRequestError):
         kind = "unservable"
+    elif isinstance(exc, LLMTimeout):
+        metrics.error("timeout")
+        return f"timeout: {timeout_detail(exc, metrics.role)}"
     elif isinstance(exc, LLMError):
         kind = "backend_unavailable"
     else:
@@ -349,3 +398,11 @@ def item_error(exc: BaseException, metrics: ServiceMetrics) -> str:
         kind = "internal"
     metrics.error(kind)
     return f"{kind}: {exc}"
+
+
+def timeout_detail(exc: LLMTimeout, role: str) -> str:
+    """A backend timeout as the service reports it: the limit, and the setting that raises it."""
+    return (
+        f"the model backend did not answer within {exc.limit_s:g} s ({exc}); raise "
+        f"WEBSYNTH_{role.upper()}__LLM__TIMEOUT_S on the {role.replace('_', ' ')} service"
+    )

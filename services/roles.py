@@ -75,14 +75,18 @@ async def generate_until_parsed(
     observer: ParseObserver,
     failure: str,
     stop: list[str] | None = None,
+    max_tokens: int | None = None,
+    spent: Usage | None = None,
 ) -> tuple[T, Usage]:
     """One completion per attempt until ``parse`` accepts one, over ``settings.retries + 1`` attempts.
 
     ``parse`` raises ``ValueError`` with the reason a reply is unusable; each such reply is counted
     as ``malformed`` and the next attempt draws with a derived seed. When none parses, the
-    ``RoleError`` says ``failure`` and the last reason, carrying the tokens every attempt spent.
+    ``RoleError`` says ``failure`` and the last reason, carrying the tokens every attempt spent
+    (with ``spent``, what the caller spent before: a draft continuation that gave no page).
+    ``max_tokens`` is the request's (a job's own limit), else the role's setting.
     """
-    usage = Usage()
+    usage = spent or Usage()
     problem = ""
     attempts = settings.retries + 1
     for attempt in range(attempts):
@@ -90,7 +94,7 @@ async def generate_until_parsed(
             messages,
             n=1,
             temperature=settings.llm.temperature,
-            max_tokens=settings.llm.max_tokens,
+            max_tokens=max_tokens or settings.llm.max_tokens,
             seed=attempt_seed(seed, attempt),
             stop=stop,
         )

@@ -40,6 +40,11 @@ def reflection_seed(seed: int, node_id: int) -> int:
     return seed + node_id
 
 
+def closing_seed(seed: int, node_id: int) -> int:
+    """The seed of the closing-step ``propose`` call on the valuable target ``node_id``."""
+    return (seed + 7919 * (node_id + 1)) % SEED_SPACE
+
+
 def attempt_seed(seed: int | None, attempt: int) -> int | None:
     """The seed of the ``attempt``-th backend call of one request.
 

@@ -17,6 +17,8 @@ from common.schemas import (
     BatchItemResult,
     BatchRequest,
     BatchResponse,
+    CompareRequest,
+    CompareResponse,
     PolicyRequest,
     PolicyResponse,
     ReflectionRequest,
@@ -78,7 +80,14 @@ REFLECT = Verb(
     ReflectionResponse,
     "Write the rollback reflection for a failed sibling",
 )
-VERBS = (PROPOSE, PREDICT, PREDICT_URL, SCORE, REFLECT)
+COMPARE = Verb(
+    "reward",
+    "compare",
+    CompareRequest,
+    CompareResponse,
+    "Whether two sibling actions are redundant (pruning merges one into the other)",
+)
+VERBS = (PROPOSE, PREDICT, PREDICT_URL, SCORE, REFLECT, COMPARE)
 
 
 @dataclass(frozen=True)

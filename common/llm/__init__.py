@@ -13,6 +13,7 @@ from common.llm.base import (
     LLMBackend,
     LLMError,
     LLMRequestError,
+    LLMTimeout,
     Message,
 )
 from common.llm.openai_backend import OpenAIBackend
@@ -27,6 +28,7 @@ __all__ = [
     "LLMBackend",
     "LLMError",
     "LLMRequestError",
+    "LLMTimeout",
     "Message",
     "OpenAIBackend",
     "ScriptedBackend",

@@ -28,6 +28,19 @@ class LLMRequestError(LLMError):
     """
 
 
+class LLMTimeout(LLMError):
+    """The model server gave no answer within the backend's timeout (``limit_s``).
+
+    Not retried: the client closed the connection (so a serving engine cancels the request), and
+    the same request would take as long again. The role services answer it as a 504 ``timeout``
+    naming the setting that raises the limit.
+    """
+
+    def __init__(self, message: str, limit_s: float) -> None:
+        super().__init__(message)
+        self.limit_s = limit_s
+
+
 @dataclass
 class Constraint:
     """Restricts what the model may write; exactly one field is set.

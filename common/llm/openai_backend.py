@@ -4,10 +4,13 @@ It uses ``httpx.AsyncClient`` directly rather than the official ``openai`` clien
 carries vLLM's ``structured_outputs`` field as a plain body key, retries follow one explicit policy,
 and the core install stays free of the ``openai`` package.
 
-Retry policy: 429, any 5xx, connection errors and timeouts are retried up to ``max_retries`` extra
-times with exponential backoff (``backoff_s * 2**attempt``, capped at ``max_backoff_s``; a numeric
+Retry policy: 429, any 5xx and connection errors are retried up to ``max_retries`` extra times
+with exponential backoff (``backoff_s * 2**attempt``, capped at ``max_backoff_s``; a numeric
 ``Retry-After`` header is honoured within the same cap). Any other 4xx is the caller's fault and
-raises ``LLMRequestError`` at once with the server's message.
+raises ``LLMRequestError`` at once with the server's message. A timeout is never retried: it raises
+``LLMTimeout`` with the limit. The timed-out request's connection is closed, which makes a serving
+engine (vLLM, ``websynth serve openai``) cancel it; re-sending it would start the same slow work
+again while the server may still be busy with the first copy (issue 12).
 
 Constraints are sent as ``structured_outputs`` ({"regex"}, {"choice"} or {"json"}), the only form
 current vLLM reads; the removed ``guided_*`` keys would be ignored silently and leave the output
@@ -35,6 +38,7 @@ from common.llm.base import (
     Generation,
     LLMError,
     LLMRequestError,
+    LLMTimeout,
     Message,
     check_request,
 )
@@ -59,6 +63,7 @@ class OpenAIBackend:
         if max_retries < 0:
             raise ValueError("max_retries must be >= 0")
         self.model = model
+        self.timeout_s = timeout_s
         self.base_url = base_url.rstrip("/")
         self.max_retries = max_retries
         self.backoff_s = backoff_s
@@ -137,7 +142,11 @@ class OpenAIBackend:
             try:
                 response = await self._client.post(path, json=body)
             except httpx.TimeoutException as exc:
-                last_problem = f"timed out ({type(exc).__name__})"
+                raise LLMTimeout(
+                    f"POST {url}: no answer within {self.timeout_s:g} s ({type(exc).__name__}; the "
+                    "connection was closed, so the server cancels the request)",
+                    self.timeout_s,
+                ) from exc
             except httpx.TransportError as exc:
                 last_problem = f"connection failed ({type(exc).__name__}: {exc})"
             else:
@@ -164,6 +173,18 @@ class OpenAIBackend:
                     delay = min(max(delay, retry_after), self.max_backoff_s)
                 await asyncio.sleep(delay)
         raise LLMError(f"POST {url} failed after {self.max_retries + 1} attempts; last: {last_problem}")
+
+    async def ready(self) -> str | None:
+        """None when the server answers ``GET /models`` (its model is loaded), else why not; the
+        role services' readiness (``/healthz``). Short: a health check must not hang."""
+        try:
+            response = await self._client.get("/models", timeout=5.0)
+        except httpx.HTTPError as exc:
+            return f"the model server at {self.base_url} does not answer ({type(exc).__name__}: {exc})"
+        if response.status_code >= 400:
+            status, why = response.status_code, _error_message(response)
+            return f"the model server at {self.base_url} answers GET /models with HTTP {status}: {why}"
+        return None
 
     async def aclose(self) -> None:
         await self._client.aclose()

@@ -4,6 +4,7 @@ Every text lives in :mod:`common.prompts.templates`; each template's ``version``
 its text does, and ``PROMPT_VERSIONS`` maps template names to versions for responses to report.
 """
 
+from common.prompts.compare import CompareParseError, compare_messages, parse_compare
 from common.prompts.policy import policy_messages, policy_reply, trajectory_blocks
 from common.prompts.reflection import (
     ReflectionParseError,
@@ -14,6 +15,7 @@ from common.prompts.reflection import (
 from common.prompts.reward import RewardParseError, parse_reward, reward_messages
 from common.prompts.template import Message, PromptTemplate, ReplyParseError
 from common.prompts.templates import (
+    COMPARE,
     DENSE_CAPTION,
     ELEMENT_FUNCTIONALITY,
     POLICY,
@@ -40,6 +42,7 @@ from common.prompts.world_model import (
 )
 
 __all__ = [
+    "COMPARE",
     "DENSE_CAPTION",
     "ELEMENT_FUNCTIONALITY",
     "POLICY",
@@ -50,6 +53,7 @@ __all__ = [
     "TEMPLATES",
     "WORLD_MODEL",
     "WORLD_MODEL_END",
+    "CompareParseError",
     "Message",
     "PageParseError",
     "PromptTemplate",
@@ -57,10 +61,12 @@ __all__ = [
     "ReplyParseError",
     "RewardParseError",
     "caption_messages",
+    "compare_messages",
     "element_functionality_messages",
     "extract_predicted_page",
     "extract_predicted_url",
     "extract_reflection",
+    "parse_compare",
     "parse_reward",
     "phrasings",
     "policy_messages",

@@ -8,8 +8,12 @@ records are made to fit before they reach a trainer:
   ``policy_messages`` built): the prompt is rebuilt with page text cut line by line, earlier pages
   of the history first (oldest first, each down to nothing before the next is touched), then the
   current page from its far end, but never above the line of the element the reply's action names
-  (a sample that teaches clicking an element it does not show teaches a wrong action). The system
-  prompt (the action space), the objective, the reasoning and the assistant turn are never cut.
+  (a sample that teaches clicking an element it does not show teaches a wrong action). When that
+  is still too long, the lines above that element go, farthest first, all but the page's first
+  line (its tab and title) and the element's ancestors: the paper's local compression (section
+  3.4: "retain only the elements adjacent to the target UI element, while preserving the original
+  hierarchical structure of the A11y tree"). The system prompt (the action space), the objective,
+  the reasoning and the assistant turn are never cut.
 - **Records that cannot be cut** (``fit_whole``): world-model records, whose target page must stay
   whole and whose input page is what the prediction is made from (a cut input would teach the
   model to invent the cut part), and the TextUI records, whose answers describe the whole page.
@@ -145,9 +149,34 @@ def _fit_shown(
         return chat(steps, "\n".join(lines[:k]))
 
     floor = _lines_to_keep(page, reply)
-    if not fits(with_page_lines(floor)):
+    if fits(with_page_lines(floor)):
+        return with_page_lines(_most_lines(lambda k: fits(with_page_lines(k)), floor, len(lines)))
+    kept = lines[:floor]
+    removable = _above_element(kept) if _element_index(page, reply) == floor - 1 else []
+
+    def without(k: int) -> list[Message]:
+        gone = set(removable[:k])
+        return chat(steps, "\n".join(line for n, line in enumerate(kept) if n not in gone))
+
+    if not fits(without(len(removable))):
         return None
-    return with_page_lines(_most_lines(lambda k: fits(with_page_lines(k)), floor, len(lines)))
+    fewest = len(removable) - _most_lines(lambda k: fits(without(len(removable) - k)), 0, len(removable))
+    return without(fewest)
+
+
+def _above_element(kept: list[str]) -> list[int]:
+    """Indices of the lines above the last one (the acted-on element) that local compression may
+    drop, farthest from the element first: all but the first line and the element's ancestors
+    (the nearest line above it at each smaller tab depth)."""
+    depth = len(kept[-1]) - len(kept[-1].lstrip("\t"))
+    ancestors: set[int] = set()
+    for n in range(len(kept) - 2, 0, -1):
+        line = kept[n]
+        level = len(line) - len(line.lstrip("\t"))
+        if line.strip() and level < depth:
+            ancestors.add(n)
+            depth = level
+    return [n for n in range(1, len(kept) - 1) if n not in ancestors]
 
 
 def _most_lines(fits: Callable[[int], bool], low: int, high: int) -> int:
@@ -172,8 +201,20 @@ def _lines_to_keep(page: str, reply: str) -> int:
     element = parse_observation(page).get(element_id) if element_id else None
     if element is None:
         return 1
-    lines = page.split("\n")
-    return next((n + 1 for n, line in enumerate(lines) if line.lstrip("\t") == element.line), len(lines))
+    found = _element_index(page, reply)
+    return len(page.split("\n")) if found is None else found + 1
+
+
+def _element_index(page: str, reply: str) -> int | None:
+    """The line of ``page`` showing the element the reply's action names, if it shows one."""
+    try:
+        element_id = extract_action(reply).element_id
+    except ActionParseError:
+        return None
+    element = parse_observation(page).get(element_id) if element_id else None
+    if element is None:
+        return None
+    return next((n for n, line in enumerate(page.split("\n")) if line.lstrip("\t") == element.line), None)
 
 
 def _template_pattern(text: str, groups: dict[str, str]) -> str:

@@ -320,9 +320,52 @@ REFLECTION = PromptTemplate(
     },
 )
 
+# --- redundancy judgement for pruning (paper section 3.3: "We leverage GPT-4 to detect nodes
+# containing repeated or overly similar actions"; no template printed) -----------------------------
+
+# Ours, written after the paper's description and its example pair: the judge is told what pruning
+# does with its answer (one node is merged into the other) so that it says yes only when either
+# action could stand for both, and it answers in the reward prompt's two-line format.
+COMPARE_SYSTEM = """\
+You are an expert in evaluating GUI agent task trajectories. An agent browsing the web proposed two actions on the same web page. Your task is to decide whether the two actions are redundant: whether they repeat one another or are so similar that they do the same thing and lead to nearly the same next web page.
+You will be given the user's objective, the web page the actions were proposed on, and for each action the next web page it led to.
+
+Two actions are redundant when, for the objective, it makes no difference which of the two the agent takes. For example, "type [1201] [bus stop near CMU] [1]" and "type [1201] [bus stop near Carnegie Mellon University] [1]" search for the same thing and are redundant. Actions that search for different things, open different pages, or act on different elements are not redundant, even when their words are alike.
+If you answer yes, one of the two actions is removed from the search tree and its following steps are kept under the other one, so answer yes only when either action can stand for both.
+
+Response Format:
+Format your response into two lines as shown below:
+Reason: <your reasoning about whether the two actions do the same thing>
+Redundant: <yes or no>"""
+
+COMPARE = PromptTemplate(
+    name="compare",
+    revision=1,
+    system=COMPARE_SYSTEM,
+    user=(
+        "OBJECTIVE:\n{objective}\n\n"
+        "WEB PAGE:\n{page}{url_line}\n\n"
+        "ACTION A:\n{action_a}\n"
+        "NEXT WEB PAGE AFTER ACTION A:\n{observation_a}{url_line_a}\n\n"
+        "ACTION B:\n{action_b}\n"
+        "NEXT WEB PAGE AFTER ACTION B:\n{observation_b}{url_line_b}\n\n"
+        "Are action A and action B redundant?"
+    ),
+    parts={"url_line": "\nURL: {url}"},
+)
+
 TEMPLATES: dict[str, PromptTemplate] = {
     t.name: t
-    for t in (POLICY, WORLD_MODEL, REWARD, DENSE_CAPTION, ELEMENT_FUNCTIONALITY, STATE_TRANSITION, REFLECTION)
+    for t in (
+        POLICY,
+        WORLD_MODEL,
+        REWARD,
+        DENSE_CAPTION,
+        ELEMENT_FUNCTIONALITY,
+        STATE_TRANSITION,
+        REFLECTION,
+        COMPARE,
+    )
 }
 
 PROMPT_VERSIONS: dict[str, str] = {name: t.version for name, t in TEMPLATES.items()}

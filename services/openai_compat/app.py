@@ -34,7 +34,7 @@ import secrets
 import threading
 import time
 import uuid
-from collections.abc import AsyncIterator, Awaitable, Callable, Sequence
+from collections.abc import AsyncIterator, Callable, Sequence
 from typing import Any, Literal, TypeVar
 
 from fastapi import Depends, FastAPI, Request
@@ -46,7 +46,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from common.llm.base import Constraint, Generation, LLMBackend, LLMError, LLMRequestError
 from common.schemas import Seed
-from services.http import BodySizeLimitMiddleware, MetricsMiddleware
+from services.http import BodySizeLimitMiddleware, MetricsMiddleware, unless_client_leaves
 from services.openai_compat.admission import Admission, QueueFull
 from services.openai_compat.metrics import ServerMetrics
 
@@ -164,35 +164,6 @@ class ModelState:
             code="model_loading",
             headers={"Retry-After": "5"},
         )
-
-
-async def _client_gone(request: Request) -> None:
-    """Returns when the client disconnects (the body has been read: only ``http.disconnect`` is left)."""
-    while True:
-        message = await request.receive()
-        if message["type"] == "http.disconnect":
-            return
-
-
-async def _unless_client_leaves(request: Request, work: Awaitable[T]) -> tuple[T | None, bool]:
-    """``(result, False)``, or ``(None, True)`` after cancelling ``work`` because the client left.
-
-    The cancelled work is awaited to its end, so whatever it held (a queue place, the model) is
-    free again when this returns.
-    """
-    task = asyncio.ensure_future(work)
-    watcher = asyncio.ensure_future(_client_gone(request))
-    try:
-        await asyncio.wait({task, watcher}, return_when=asyncio.FIRST_COMPLETED)
-    finally:
-        if not task.done():  # the client left, or this handler itself is being cancelled
-            task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await task
-        watcher.cancel()
-    if task.cancelled():
-        return None, True
-    return task.result(), False
 
 
 def _supports_continuation(backend: LLMBackend) -> bool:
@@ -367,7 +338,7 @@ def create_app(
                 )
 
         try:
-            generation, gone = await _unless_client_leaves(request, answer())
+            generation, gone = await unless_client_leaves(request, answer())
         except QueueFull as exc:
             metrics.rejected.labels("queue_full").inc()
             log.warning("%s: refused, %s (Retry-After %d s)", request_id, exc, exc.retry_after_s)

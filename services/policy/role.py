@@ -65,15 +65,17 @@ class Policy:
             objective=req.objective, observation=req.observation, url=req.url, history=req.history
         )
         temperature = self.settings.llm.temperature if req.temperature is None else req.temperature
-        max_tokens = self.settings.llm.max_tokens
+        max_tokens = req.max_tokens or self.settings.llm.max_tokens
+        samples = req.samples or self.settings.samples_per_round
+        rounds = req.rounds or self.settings.max_rounds
         constraint = action_constraint(page, max_tokens) if self.settings.constrain_actions else None
         kept: dict[str, Candidate] = {}
         tally = _Tally()
         usage = Usage()
-        for round_ in range(self.settings.max_rounds):
+        for round_ in range(rounds):
             generation = await self.backend.generate(
                 messages,
-                n=max(self.settings.samples_per_round, k),
+                n=max(samples, k),
                 temperature=temperature,
                 max_tokens=max_tokens,
                 seed=attempt_seed(req.seed, round_),
@@ -85,7 +87,7 @@ class Policy:
             if len(kept) >= k:
                 break
         candidates = list(kept.values())
-        shortfall = None if len(candidates) >= k else self._shortfall(k, len(candidates), tally)
+        shortfall = None if len(candidates) >= k else self._shortfall(k, len(candidates), tally, rounds)
         return PolicyResponse(
             candidates=candidates, shortfall=shortfall, usage=usage, prompt_version=prompts.POLICY.version
         )
@@ -108,10 +110,10 @@ class Policy:
             return
         kept[canonical] = Candidate(action=canonical, reasoning=reasoning_of(text), raw=text)
 
-    def _shortfall(self, wanted: int, got: int, tally: _Tally) -> Shortfall:
+    def _shortfall(self, wanted: int, got: int, tally: _Tally, rounds: int) -> Shortfall:
         reason = (
             f"{got} distinct valid actions of {wanted} wanted after {tally.replies} replies in "
-            f"{self.settings.max_rounds} rounds: {tally.malformed} malformed, "
+            f"{rounds} rounds: {tally.malformed} malformed, "
             f"{tally.missing_element} named elements not on the page, {tally.duplicates} duplicates"
         )
         return Shortfall(

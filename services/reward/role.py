@@ -1,4 +1,5 @@
-"""The reward role: the paper's 1-5 rubric for a step, and the rollback reflection.
+"""The reward role: the paper's 1-5 rubric for a step, the rollback reflection, and the
+redundancy judgement that pruning asks for (``compare``).
 
 A reply without a parsable ``Score: N`` is retried with a derived seed and then reported as a
 ``RoleError``; it is never scored as 0 or 1, since the search would then silently prune a branch
@@ -9,7 +10,14 @@ from __future__ import annotations
 
 from common import prompts
 from common.llm import LLMBackend
-from common.schemas import ReflectionRequest, ReflectionResponse, RewardRequest, RewardResponse
+from common.schemas import (
+    CompareRequest,
+    CompareResponse,
+    ReflectionRequest,
+    ReflectionResponse,
+    RewardRequest,
+    RewardResponse,
+)
 from common.settings import RewardSettings
 from services.roles import ParseObserver, RoleError, generate_until_parsed, ignore_parse_failure, parse_page
 
@@ -43,6 +51,7 @@ class Reward:
             malformed="malformed_score",
             observer=self.observer,
             failure="reward model gave no parsable score",
+            max_tokens=req.max_tokens,
         )
         return RewardResponse(
             score=score,
@@ -74,7 +83,35 @@ class Reward:
             malformed="malformed_reflection",
             observer=self.observer,
             failure="reward model gave no usable reflection",
+            max_tokens=req.max_tokens,
         )
         return ReflectionResponse(
             reflection=reflection, usage=usage, prompt_version=prompts.REFLECTION.version
+        )
+
+    async def compare(self, req: CompareRequest) -> CompareResponse:
+        """Whether two sibling actions are redundant (the paper's GPT-4 judgement for pruning)."""
+        messages = prompts.compare_messages(
+            objective=req.objective,
+            page=req.page,
+            url=req.url,
+            action_a=req.a.action,
+            observation_a=req.a.observation,
+            url_a=req.a.url,
+            action_b=req.b.action,
+            observation_b=req.b.observation,
+            url_b=req.b.url,
+        )
+        (redundant, reason), usage = await generate_until_parsed(
+            self.backend,
+            self.settings,
+            messages,
+            req.seed,
+            lambda completion: prompts.parse_compare(completion.text),
+            malformed="malformed_compare",
+            observer=self.observer,
+            failure="reward model gave no parsable redundancy answer",
+        )
+        return CompareResponse(
+            redundant=redundant, reason=reason, usage=usage, prompt_version=prompts.COMPARE.version
         )

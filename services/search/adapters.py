@@ -5,7 +5,9 @@ One request per role per expansion: the policy once for the node, the world mode
 model once each for all children (a batch over HTTP, concurrent calls in process). The failure
 contract of ``services.search.mcts.interfaces`` is made here: a service that is unavailable
 (``ServiceUnavailableError``) becomes ``ModelOutage``, one that refuses the token
-(``UnauthorizedError``) ``ModelRefused``; everything else stays a per-item value.
+(``UnauthorizedError``) ``ModelRefused``, a call (or batch item) that timed out
+(``ServiceTimeoutError``) ``ModelTimeout``; everything else stays a per-item value. The job's own
+limits on the calls (``JobSpec.policy_max_tokens``, ...) travel on each request.
 
 Every call, good or bad, is written to a ``CallLog``; the runner stores the log's records in
 ``model_calls`` with the batch that made them, which is the job's cost and failure report.
@@ -14,12 +16,15 @@ Every call, good or bad, is written to a ``CallLog``; the runner stores the log'
 from __future__ import annotations
 
 import time
-from collections.abc import Awaitable, Sequence
+from collections.abc import Awaitable, Callable, Sequence
 from typing import Any, Protocol, TypeVar
 
 from pydantic import BaseModel, ValidationError
 
+from common.job_spec import JobSpec
 from common.schemas import (
+    CompareRequest,
+    CompareResponse,
     PolicyRequest,
     ReflectionRequest,
     ReflectionResponse,
@@ -27,13 +32,20 @@ from common.schemas import (
     Usage,
     WorldModelRequest,
 )
-from services.client import BatchItemError, ModelOutputError, ServiceUnavailableError, UnauthorizedError
+from services.client import (
+    BatchItemError,
+    ModelOutputError,
+    ServiceTimeoutError,
+    ServiceUnavailableError,
+    UnauthorizedError,
+)
 from services.roles import RoleError, RoleInputError
 from services.search.jobs import CallOutcome, CallRecord
 from services.search.mcts import (
     ModelOutage,
     ModelRefused,
     Models,
+    ModelTimeout,
     NodeState,
     Prediction,
     Proposal,
@@ -42,9 +54,10 @@ from services.search.mcts import (
     UrlGuess,
 )
 from services.seeds import child_seed
-from services.verbs import PREDICT, PREDICT_URL, PROPOSE, REFLECT, SCORE, Verb
+from services.verbs import COMPARE, PREDICT, PREDICT_URL, PROPOSE, REFLECT, SCORE, Verb
 
 REFLECTION = "reflection"  # the call-log role of a reflection (served by the reward service)
+COMPARISON = "compare"  # the call-log role of a pruning judgement (served by the reward service)
 # what a call was about: the node whose expansion it served, and the candidate action it
 # predicted or scored (None for the policy's call on the node)
 About = tuple[int | None, str | None]
@@ -71,6 +84,8 @@ def contract_error(role: str, exc: BaseException) -> BaseException:
     """The search-level error a whole call's failure stands for (see the module docstring)."""
     if isinstance(exc, UnauthorizedError):
         return ModelRefused(role, exc.detail)
+    if isinstance(exc, ServiceTimeoutError):
+        return ModelTimeout(role, exc.detail, exc.limit_s)
     if isinstance(exc, ServiceUnavailableError):
         return ModelOutage(role, str(exc))
     return exc
@@ -85,6 +100,8 @@ class CallLog:
 
     def __init__(self) -> None:
         self._records: list[CallRecord] = []
+        # hears each call as it ends (the job's phase shows the last one)
+        self.on_call: Callable[[CallRecord], None] | None = None
         self.wait_s = 0.0
         self._in_flight = 0
         self._since = 0.0
@@ -108,9 +125,7 @@ class CallLog:
         """``about``: the expanded node the call served, and the candidate it predicted or scored."""
         tokens = (usage.prompt_tokens, usage.completion_tokens)
         node, action = about
-        self._records.append(
-            CallRecord(role, CallOutcome.OK, *tokens, latency_s, phase=phase, node=node, action=action)
-        )
+        self._add(CallRecord(role, CallOutcome.OK, *tokens, latency_s, phase=phase, node=node, action=action))
 
     def failed(
         self,
@@ -124,9 +139,13 @@ class CallLog:
         message = f"{type(exc).__name__}: {exc}"[:2000]
         tokens = (usage.prompt_tokens, usage.completion_tokens)
         node, action = about
-        self._records.append(
-            CallRecord(role, outcome_of(exc), *tokens, latency_s, message, phase, node=node, action=action)
-        )
+        outcome = outcome_of(exc)
+        self._add(CallRecord(role, outcome, *tokens, latency_s, message, phase, node=node, action=action))
+
+    def _add(self, record: CallRecord) -> None:
+        self._records.append(record)
+        if self.on_call is not None:
+            self.on_call(record)
 
     def drain(self) -> list[CallRecord]:
         records, self._records = self._records, []
@@ -182,15 +201,19 @@ async def _batch(
             log.failed(role, result, elapsed, item_phase, subject)
         else:
             log.ok(role, result.usage, result.usage.latency_s or elapsed, item_phase, subject)
+    for result in results:  # an item the service's backend timed out on: the whole batch waits
+        if isinstance(result, ServiceTimeoutError):
+            raise contract_error(role, result) from result
     return results
 
 
 class ServiceProposer:
     """``Proposer`` over the policy's ``propose``."""
 
-    def __init__(self, client: Client, log: CallLog) -> None:
+    def __init__(self, client: Client, log: CallLog, spec: JobSpec | None = None) -> None:
         self._client = client
         self._log = log
+        self._spec = spec or JobSpec()
 
     async def propose(self, state: NodeState) -> Proposal:
         request = PolicyRequest(
@@ -200,6 +223,9 @@ class ServiceProposer:
             history=state.history,
             k=state.k,
             seed=state.seed,
+            max_tokens=self._spec.policy_max_tokens,
+            samples=self._spec.policy_samples,
+            rounds=self._spec.policy_rounds,
         )
         response = await _one(self._log, self._client, PROPOSE, request, PROPOSE.role, state.node_id)
         error = response.shortfall.reason or None if response.shortfall else None
@@ -210,17 +236,18 @@ class ServicePredictor:
     """``Predictor`` over batches of the world model's ``predict`` and ``predict_url``; the calls
     are logged by phase: ``full`` (one phase), ``url`` (up to the URL), ``page`` (the rest)."""
 
-    def __init__(self, client: Client, log: CallLog) -> None:
+    def __init__(self, client: Client, log: CallLog, spec: JobSpec | None = None) -> None:
         self._client = client
         self._log = log
+        self._max_tokens = (spec or JobSpec()).world_model_max_tokens
 
     async def predict(self, state: NodeState, actions: list[str]) -> list[Prediction | Exception]:
-        requests = _requests(state, actions)
+        requests = _requests(state, actions, self._max_tokens)
         results = await _batch(self._log, self._client, PREDICT, requests, "full", _about(state, actions))
         return [_prediction(r) for r in results]
 
     async def predict_urls(self, state: NodeState, actions: list[str]) -> list[UrlGuess | Exception]:
-        requests = _requests(state, actions)
+        requests = _requests(state, actions, self._max_tokens)
         results = await _batch(self._log, self._client, PREDICT_URL, requests, "url", _about(state, actions))
         return [
             r if isinstance(r, Exception) else UrlGuess(r.url, r.draft, r.usage, r.observation)
@@ -232,14 +259,14 @@ class ServicePredictor:
     ) -> list[Prediction | Exception]:
         requests = [
             r.model_copy(update={"draft": g.draft or None})
-            for r, g in zip(_requests(state, actions), guesses, strict=True)
+            for r, g in zip(_requests(state, actions, self._max_tokens), guesses, strict=True)
         ]
         phases = ["page" if g.draft else "full" for g in guesses]  # a known URL's page: from scratch
         results = await _batch(self._log, self._client, PREDICT, requests, phases, _about(state, actions))
         return [_prediction(r) for r in results]
 
 
-def _requests(state: NodeState, actions: list[str]) -> list[WorldModelRequest]:
+def _requests(state: NodeState, actions: list[str], max_tokens: int | None) -> list[WorldModelRequest]:
     return [
         WorldModelRequest(
             observation=state.observation,
@@ -248,6 +275,7 @@ def _requests(state: NodeState, actions: list[str]) -> list[WorldModelRequest]:
             objective=state.objective,
             url_history=state.url_history,
             seed=None if state.seed is None else child_seed(state.seed, j),
+            max_tokens=max_tokens,
         )
         for j, action in enumerate(actions)
     ]
@@ -266,9 +294,10 @@ def _prediction(result: Any) -> Prediction | Exception:
 class ServiceScorer:
     """``Scorer`` over a batch of the reward model's ``score``."""
 
-    def __init__(self, client: Client, log: CallLog) -> None:
+    def __init__(self, client: Client, log: CallLog, spec: JobSpec | None = None) -> None:
         self._client = client
         self._log = log
+        self._max_tokens = (spec or JobSpec()).reward_max_tokens
 
     async def score(self, objective: str, items: list[ScoreInput]) -> list[Score | Exception]:
         requests = [
@@ -278,6 +307,7 @@ class ServiceScorer:
                 observation=item.observation,
                 url=item.url,
                 seed=item.seed,
+                max_tokens=self._max_tokens,
             )
             for item in items
         ]
@@ -291,19 +321,36 @@ class ServiceScorer:
 class ServiceReflector:
     """The trajectory extractor's ``Reflector`` over the reward judge's ``reflect``."""
 
+    def __init__(self, client: Client, log: CallLog, spec: JobSpec | None = None) -> None:
+        self._client = client
+        self._log = log
+        self._max_tokens = (spec or JobSpec()).reward_max_tokens
+
+    async def reflect(self, req: ReflectionRequest) -> ReflectionResponse:
+        if req.max_tokens is None and self._max_tokens is not None:
+            req = req.model_copy(update={"max_tokens": self._max_tokens})
+        return await _one(self._log, self._client, REFLECT, req, REFLECTION)
+
+
+class ServiceComparer:
+    """The pruning judge's calls (``JudgeComparer``'s ``ask``) over the reward judge's ``compare``."""
+
     def __init__(self, client: Client, log: CallLog) -> None:
         self._client = client
         self._log = log
 
-    async def reflect(self, req: ReflectionRequest) -> ReflectionResponse:
-        return await _one(self._log, self._client, REFLECT, req, REFLECTION)
+    async def compare(self, req: CompareRequest) -> CompareResponse:
+        return await _one(self._log, self._client, COMPARE, req, COMPARISON)
 
 
-def service_models(clients: dict[str, Client], log: CallLog, *, url_first: bool = False) -> Models:
-    """The search's models over the three roles' clients (``ServiceClient`` or ``InProcessClient``)."""
+def service_models(
+    clients: dict[str, Client], log: CallLog, *, url_first: bool = False, spec: JobSpec | None = None
+) -> Models:
+    """The search's models over the three roles' clients (``ServiceClient`` or ``InProcessClient``);
+    ``spec``: the job's limits on the calls, sent with each request."""
     return Models(
-        proposer=ServiceProposer(clients["policy"], log),
-        predictor=ServicePredictor(clients["world_model"], log),
-        scorer=ServiceScorer(clients["reward"], log),
+        proposer=ServiceProposer(clients["policy"], log, spec),
+        predictor=ServicePredictor(clients["world_model"], log, spec),
+        scorer=ServiceScorer(clients["reward"], log, spec),
         url_first=url_first,
     )

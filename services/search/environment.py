@@ -22,9 +22,11 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from common.cache import MemoryPageCache, RedisPageCache
 from common.db import make_engine, session_factory
+from common.job_spec import JobSpec
+from common.schemas import CompareRequest, CompareResponse
 from common.settings import Settings
 from services.client import InProcessClient, ServiceClient, ServiceError
-from services.search.adapters import CallLog, Client, ServiceReflector, service_models
+from services.search.adapters import CallLog, Client, ServiceComparer, ServiceReflector, service_models
 from services.search.jobs import ClaimedJob, JobLifecycle, JobQueries
 from services.search.mcts import Models, PageCache
 from services.search.trajectories import Reflector
@@ -45,11 +47,16 @@ class JobKit:
     calls: CallLog  # every model call of the job, drained into the job's rows at each commit
     reflector: Reflector  # writes rollback reflections (the reward judge)
     ready: Callable[[], Awaitable[None]]  # waits until the model services answer again
+    # asks the reward judge whether two sibling actions are redundant (pruning, comparer: judge)
+    compare: Callable[[CompareRequest], Awaitable[CompareResponse]] | None = None
 
 
-OpenKit = Callable[[ClaimedJob], AbstractAsyncContextManager[JobKit]]
+# open_kit(claim, on_wait): on_wait(why) hears what the job waits for (the services that do not
+# answer yet), for the job's phase
+OnWait = Callable[[str], None]
+OpenKit = Callable[[ClaimedJob, OnWait | None], AbstractAsyncContextManager[JobKit]]
 PageCacheOpener = Callable[[Settings, ClaimedJob, str], AbstractAsyncContextManager[PageCache | None]]
-Clients = Callable[[Settings], dict[str, Any]]
+Clients = Callable[[Settings, JobSpec], dict[str, Any]]
 
 
 @dataclass
@@ -65,10 +72,14 @@ class ModelServiceDown(RuntimeError):
     """A model service that does not answer its health check when a job starts."""
 
 
-def service_clients(settings: Settings) -> dict[str, Any]:
-    """The three model services' clients, as their settings sections say."""
+def service_clients(settings: Settings, spec: JobSpec | None = None) -> dict[str, Any]:
+    """The three model services' clients, as their settings sections say; a call's time limit is
+    the job's (``spec.<role>_timeout_s``) where it sets one, else the role's ``LLM__TIMEOUT_S``."""
+    spec = spec or JobSpec()
     return {
-        role: ServiceClient(section.client_url(), section.auth_token, timeout=section.llm.timeout_s)
+        role: ServiceClient(
+            section.client_url(), section.auth_token, timeout=spec.timeout_for(role) or section.llm.timeout_s
+        )
         for role in ROLES
         for section in (getattr(settings, role),)
     }
@@ -86,27 +97,28 @@ def job_environment(
     opener = open_cache or redis_page_cache
 
     @asynccontextmanager
-    async def open_kit(claim: ClaimedJob) -> AsyncIterator[JobKit]:
-        by_role: dict[str, Client] = clients(settings)
+    async def open_kit(claim: ClaimedJob, on_wait: OnWait | None = None) -> AsyncIterator[JobKit]:
+        spec = claim.spec
+        by_role: dict[str, Client] = clients(settings, spec)
         calls = CallLog()
         try:
-            await require_services(by_role, settings)
+            await require_services(by_role, settings, on_wait)
             backend, identity = await world_model_identity(by_role["world_model"], settings)
-            spec = claim.spec
             url_first = spec.url_first if spec.url_first is not None else backend in URL_FIRST_BACKENDS
             async with opener(settings, claim, identity) as cache:
                 yield JobKit(
-                    models=service_models(by_role, calls, url_first=url_first),
+                    models=service_models(by_role, calls, url_first=url_first, spec=spec),
                     cache=cache,
                     calls=calls,
-                    reflector=ServiceReflector(by_role["reward"], calls),
-                    ready=lambda: require_services(by_role, settings),
+                    reflector=ServiceReflector(by_role["reward"], calls, spec),
+                    ready=lambda: require_services(by_role, settings, on_wait),
+                    compare=ServiceComparer(by_role["reward"], calls).compare,
                 )
         finally:
             for client in by_role.values():
                 await client.aclose()
 
-    sessions = sessions or process_sessions(settings.database_url)
+    sessions = sessions or process_sessions(settings.database_url, settings.search.lease_timeout_s)
     return RunnerEnvironment(JobLifecycle(sessions), JobQueries(sessions), settings, open_kit)
 
 
@@ -118,7 +130,7 @@ def local_environment(
     return job_environment(
         settings,
         sessions,
-        clients=lambda _: {role: InProcessClient(obj) for role, obj in roles.items()},
+        clients=lambda *_: {role: InProcessClient(obj) for role, obj in roles.items()},
         open_cache=memory_page_cache,
     )
 
@@ -130,7 +142,12 @@ async def _service_problems(clients: dict[str, Any], settings: Settings) -> list
     checks = await asyncio.gather(*(c.health() for c in clients.values()), return_exceptions=True)
     problems = []
     for role, outcome in zip(clients, checks, strict=True):
-        if isinstance(outcome, ServiceError):
+        if isinstance(outcome, ServiceError) and outcome.kind == "not_ready":
+            problems.append(
+                f"{outcome.detail}; start its model server (vLLM, `websynth serve openai`), or set "
+                f"WEBSYNTH_{role.upper()}__LLM__BASE_URL on that service to where it runs"
+            )
+        elif isinstance(outcome, ServiceError):
             url = getattr(settings, role).client_url()
             problems.append(
                 f"the {ROLES[role].label} service at {url} does not answer ({outcome}): start it with "
@@ -142,7 +159,9 @@ async def _service_problems(clients: dict[str, Any], settings: Settings) -> list
     return problems
 
 
-async def require_services(clients: dict[str, Any], settings: Settings) -> None:
+async def require_services(
+    clients: dict[str, Any], settings: Settings, on_wait: OnWait | None = None
+) -> None:
     """Wait up to ``search.service_wait_s`` for the model services, then fail the job naming them.
 
     Without this, a job whose world model (say) is down would wait out its outage reruns on the
@@ -157,6 +176,8 @@ async def require_services(clients: dict[str, Any], settings: Settings) -> None:
         if remaining <= 0:
             raise ModelServiceDown("; ".join(problems))
         log.warning("waiting up to %.0f s for model services: %s", remaining, "; ".join(problems))
+        if on_wait is not None:
+            on_wait(f"up to {remaining:.0f} s more for: {'; '.join(problems)}")
         await asyncio.sleep(min(delay, remaining))
         delay = min(delay * 2, 30.0)
 
@@ -214,8 +235,17 @@ def reset_process_state() -> None:
     _engines.clear()
 
 
-def process_sessions(url: str) -> sessionmaker[Session]:
-    """One engine per database URL per process (a worker runs many jobs over one pool)."""
+def process_sessions(url: str, idle_transaction_s: float | None = None) -> sessionmaker[Session]:
+    """One engine per database URL per process (a worker runs many jobs over one pool).
+
+    On Postgres, ``idle_transaction_s`` ends a transaction left open that long
+    (``idle_in_transaction_session_timeout``): a worker frozen or partitioned mid-commit must not
+    hold its job's row lock past its lease, or the reconciler could never re-send the job.
+    """
     if url not in _engines:
-        _engines[url] = make_engine(url)
+        kwargs: dict[str, Any] = {}
+        if idle_transaction_s and url.startswith("postgresql"):
+            timeout_ms = int(idle_transaction_s * 1000)
+            kwargs["connect_args"] = {"options": f"-c idle_in_transaction_session_timeout={timeout_ms}"}
+        _engines[url] = make_engine(url, **kwargs)
     return session_factory(_engines[url])

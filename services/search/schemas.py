@@ -6,7 +6,7 @@ A job's knobs are the job spec's (``common.job_spec``): a submission overrides s
 
 from __future__ import annotations
 
-from datetime import datetime
+from datetime import UTC, datetime
 from typing import Annotated, Any, Literal
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field
@@ -44,7 +44,32 @@ class FromRow(BaseModel):
     model_config = ConfigDict(from_attributes=True, populate_by_name=True)
 
 
+class LastCall(BaseModel):
+    role: str
+    outcome: str = Field(description="ok, malformed or error")
+    latency_s: float
+    tokens: int
+    error: str | None = None
+    at: datetime
+
+
+class PhaseView(BaseModel):
+    """What the job is doing now (services.search.phases); kept on a finished job as it last was."""
+
+    name: str = Field(
+        description="waiting, proposing, predicting, scoring, committing, backing_off or extracting"
+    )
+    detail: str = Field("", description="what the phase is about: '3 pages', 'rerun 1 of 3 at ...'")
+    since: datetime
+    rerun: int | None = Field(None, description="backing_off: the rerun it waits for")
+    of: int | None = Field(None, description="backing_off: the reruns allowed")
+    until: datetime | None = Field(None, description="backing_off: when the rerun starts")
+    last_call: LastCall | None = Field(None, description="the job's last finished model call")
+    for_s: float | None = Field(None, description="seconds in this phase: until now, or until the job ended")
+
+
 class Progress(FromRow):
+    phase: PhaseView | None = Field(None, description="null until a worker has claimed the job")
     iterations: int
     nodes: int = Field(validation_alias="node_count")
     best_value: float
@@ -53,6 +78,17 @@ class Progress(FromRow):
     cache_saved: int = Field(description="world-model calls (or their page halves) the URL cache saved")
     trajectories: int = Field(validation_alias="trajectory_count")
     search_time_s: float
+
+    def timed(self, finished_at: datetime | None) -> Progress:
+        """With the seconds spent in the phase, up to ``finished_at`` (a finished job) or now."""
+        if self.phase is None:
+            return self
+        end = finished_at or datetime.now(UTC)
+        since = self.phase.since
+        if end.tzinfo is None or since.tzinfo is None:  # SQLite gives naive UTC datetimes
+            end, since = end.replace(tzinfo=None), since.replace(tzinfo=None)
+        for_s = round(max(0.0, (end - since).total_seconds()), 1)
+        return self.model_copy(update={"phase": self.phase.model_copy(update={"for_s": for_s})})
 
 
 class RoleCost(BaseModel):
@@ -64,11 +100,21 @@ class RoleCost(BaseModel):
 
 
 class Cost(FromRow):
-    prompt_tokens: int
-    completion_tokens: int
-    total_tokens: int
+    prompt_tokens: int = Field(description="prompt tokens of the committed batches (what the budget counts)")
+    completion_tokens: int = Field(description="completion tokens of the committed batches")
+    total_tokens: int = Field(description="prompt_tokens + completion_tokens")
     model_calls: int
     model_failures: int
+    lost_tokens: int = Field(
+        0, description="tokens of model calls whose batch no delivery committed (a killed worker's batch)"
+    )
+    lost_calls: int = Field(0, description="model calls whose batch no delivery committed")
+    pending_tokens: int = Field(
+        0, description="tokens of calls that returned in the batch the worker has not committed yet"
+    )
+    spent_tokens: int = Field(
+        0, description="every token the job's model calls cost: total_tokens + lost_tokens + pending_tokens"
+    )
     by_role: dict[str, RoleCost] = Field(default_factory=dict)
     world_model_by_phase: dict[str, RoleCost] = Field(
         default_factory=dict,
@@ -92,6 +138,14 @@ class JobSummary(FromRow):
     finished_at: datetime | None
 
 
+class DeliveryEvent(BaseModel):
+    """One entry of a job's delivery history: re-queued, redelivered, not queued, poison, gave up."""
+
+    at: datetime
+    event: str
+    reason: str
+
+
 class JobDetail(JobSummary):
     settings: dict[str, Any] = Field(description="the job spec as stored (every knob of JobSpec)")
     attempts: int
@@ -101,6 +155,13 @@ class JobDetail(JobSummary):
     progress: Progress
     cost: Cost
     notes: list[str] = Field(default_factory=list, description="what the search had to work around")
+    requeues: int = Field(
+        0, description="times the reconciler re-sent the job (bounded by search.max_requeues)"
+    )
+    heartbeat_at: datetime | None = Field(None, description="the running worker's last heartbeat")
+    history: list[DeliveryEvent] = Field(
+        default_factory=list, description="what happened to the job's delivery, oldest first"
+    )
 
 
 class JobPage(BaseModel):
@@ -163,6 +224,7 @@ class TrajectoryView(FromRow):
     kind: Literal["valuable", "rollback"]
     node_path: list[int] = Field(description="rollback: root..P, S, P, C, ..., target")
     value: float
+    finished: bool = Field(True, description="ends in stop (exports leave the others out by default)")
     steps: list[TrajectoryStepView] = Field(validation_alias="messages")
 
 

@@ -93,6 +93,17 @@ def parse_task_file(body: bytes | str) -> list[Any]:
     raise TaskFileError(f"expected a list of task configs or one config object, got {type(data).__name__}")
 
 
+def start_url_problem(start_url: str) -> str | None:
+    """Why a job cannot start from ``start_url``: the world model is shown each page's URL and the
+    page cache keys pages by it, so a job without one would search from a page nowhere."""
+    if not start_url.strip():
+        return (
+            "no start_url: the job needs the URL of its start page (`websynth capture URL` takes the "
+            "page and gives both)"
+        )
+    return None
+
+
 def config_jobs(configs: list[Any], options: SearchOptions) -> tuple[list[ConfigJob], list[ConfigRejection]]:
     """Job requests for the usable configs and a reason for each other one."""
     jobs: list[ConfigJob] = []
@@ -100,11 +111,23 @@ def config_jobs(configs: list[Any], options: SearchOptions) -> tuple[list[Config
     for index, config in enumerate(configs):
         try:
             requests = _jobs_of(config, options)
-            kept = {k: v for k, v in config.items() if k != "state"}
-            jobs.extend(ConfigJob(index, request, kept) for request in requests)
+            for i, request in enumerate(requests):
+                jobs.append(ConfigJob(index, request, _own_config(config, i, request)))
         except _Rejected as exc:
             rejected.append(ConfigRejection(index, _task_id(config), str(exc)))
     return jobs, rejected
+
+
+def _own_config(config: dict[str, Any], i: int, request: JobCreate) -> dict[str, Any]:
+    """The config a job keeps: without the page (the job has it) and, for a config of many
+    intents, with its own intent in place of the list. Each job keeping the whole list made a
+    bulk submit's storage grow with the square of its intents (20,000 intents: 1.3 GB)."""
+    kept = {k: v for k, v in config.items() if k not in ("state", "intents", "task_ids")}
+    if "intents" in config and "intent" not in config:
+        kept.update(intent=request.objective, intent_index=i)
+        if request.task_id is not None:
+            kept["task_id"] = request.task_id
+    return kept
 
 
 class _Rejected(ValueError):
@@ -168,6 +191,8 @@ def _jobs_of(config: Any, options: SearchOptions) -> list[JobCreate]:
     start_url = config.get("start_url", "")
     if not isinstance(start_url, str):
         raise _Rejected("'start_url' must be a string")
+    if problem := start_url_problem(start_url):
+        raise _Rejected(problem)
     jobs = []
     for intent, task_id in intents:
         try:

@@ -96,13 +96,15 @@ class WorldModel:
             observer=self.observer,
             failure="world model gave no usable page",
             stop=[prompts.WORLD_MODEL_END],
+            max_tokens=req.max_tokens,
+            spent=spent,
         )
         url, source = self._next_url(req, action, reply)
         return WorldModelResponse(
             observation=predicted,
             url=url,
             url_source=source,
-            usage=spent + usage,
+            usage=usage,
             prompt_version=prompts.WORLD_MODEL.version,
             note=note,
         )
@@ -118,7 +120,7 @@ class WorldModel:
             messages,
             n=1,
             temperature=self.settings.llm.temperature,
-            max_tokens=self.settings.llm.max_tokens,
+            max_tokens=req.max_tokens or self.settings.llm.max_tokens,
             seed=req.seed,
             stop=[URL_FIRST_STOP, prompts.WORLD_MODEL_END],
         )
@@ -160,7 +162,7 @@ class WorldModel:
             [*messages, {"role": "assistant", "content": draft}],
             n=1,
             temperature=self.settings.llm.temperature,
-            max_tokens=self.settings.llm.max_tokens,
+            max_tokens=req.max_tokens or self.settings.llm.max_tokens,
             seed=req.seed,
             stop=[prompts.WORLD_MODEL_END],
             continue_final_message=True,

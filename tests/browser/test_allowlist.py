@@ -95,7 +95,7 @@ def test_the_proxy_bypass_list_starts_with_the_loopback_rule() -> None:
         proxy.stop()
 
 
-class Recorder:
+class FakeRefusalRecorder:
     """Collects what the proxy refused, as the environment's list would."""
 
     def __init__(self) -> None:
@@ -106,9 +106,12 @@ class Recorder:
         return len(self.refused) - 1
 
 
+Proxy = tuple[RefusingProxy, FakeRefusalRecorder]
+
+
 @pytest.fixture
-def proxy() -> Iterator[tuple[RefusingProxy, Recorder]]:
-    recorder = Recorder()
+def proxy() -> Iterator[Proxy]:
+    recorder = FakeRefusalRecorder()
     with RefusingProxy(Allowlist.of(["127.0.0.1:4000"]), recorder, idle_timeout_s=0.3) as running:
         yield running, recorder
 
@@ -132,7 +135,7 @@ def read_all(sock: socket.socket) -> bytes:
 
 
 def test_the_proxy_answers_a_refused_request_itself_and_names_its_record(
-    proxy: tuple[RefusingProxy, Recorder],
+    proxy: Proxy,
 ) -> None:
     running, recorder = proxy
     with socks_connect(running.port, "blocked.test", 80) as sock:
@@ -145,7 +148,7 @@ def test_the_proxy_answers_a_refused_request_itself_and_names_its_record(
     ]
 
 
-def test_the_proxy_records_a_websocket_handshake_as_ws(proxy: tuple[RefusingProxy, Recorder]) -> None:
+def test_the_proxy_records_a_websocket_handshake_as_ws(proxy: Proxy) -> None:
     running, recorder = proxy
     with socks_connect(running.port, "127.0.0.1", 4001) as sock:
         sock.sendall(
@@ -155,7 +158,7 @@ def test_the_proxy_records_a_websocket_handshake_as_ws(proxy: tuple[RefusingProx
     assert recorder.refused == [("ws://127.0.0.1:4001/feed", "host 127.0.0.1:4001 is not in the allowlist")]
 
 
-def test_the_proxy_records_and_closes_what_is_not_http(proxy: tuple[RefusingProxy, Recorder]) -> None:
+def test_the_proxy_records_and_closes_what_is_not_http(proxy: Proxy) -> None:
     running, recorder = proxy
     with socks_connect(running.port, "blocked.test", 443) as sock:
         sock.sendall(b"\x16\x03\x01\x02\x00\x01\x00\x01\xfc\x03\x03")  # the start of a TLS ClientHello
@@ -165,7 +168,7 @@ def test_the_proxy_records_and_closes_what_is_not_http(proxy: tuple[RefusingProx
     ]
 
 
-def test_an_idle_connection_is_closed_unrecorded(proxy: tuple[RefusingProxy, Recorder]) -> None:
+def test_an_idle_connection_is_closed_unrecorded(proxy: Proxy) -> None:
     running, recorder = proxy
     with socks_connect(running.port, "blocked.test", 80) as sock:  # a preconnect: nothing is sent
         assert read_all(sock) == b""  # closed after the idle timeout
@@ -173,7 +176,7 @@ def test_an_idle_connection_is_closed_unrecorded(proxy: tuple[RefusingProxy, Rec
 
 
 def test_an_admitted_host_sent_to_the_proxy_is_refused_all_the_same(
-    proxy: tuple[RefusingProxy, Recorder],
+    proxy: Proxy,
 ) -> None:
     running, recorder = proxy
     with socks_connect(running.port, "127.0.0.1", 4000) as sock:
@@ -184,7 +187,7 @@ def test_an_admitted_host_sent_to_the_proxy_is_refused_all_the_same(
     ]
 
 
-def test_the_proxy_speaks_only_socks5_connect(proxy: tuple[RefusingProxy, Recorder]) -> None:
+def test_the_proxy_speaks_only_socks5_connect(proxy: Proxy) -> None:
     running, recorder = proxy
     with socket.create_connection(("127.0.0.1", running.port), timeout=5) as sock:
         sock.sendall(b"\x04\x01\x00")  # SOCKS4

@@ -160,3 +160,32 @@ def test_save_login_from_a_script_and_from_cookies_then_checks_it(pages_server, 
         and "does not show 'Signed in as kim'" in stale.stderr
     )
     assert "Signed in as lee" in run("capture", account, "--storage-state", str(tmp_path / "lee.json")).stdout
+
+
+def test_submit_of_a_task_file_captures_the_missing_start_pages_where_the_site_answers(
+    site_server, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Issue 12: the bulk WebArena submit takes the start pages itself when the sites are reachable;
+    a config whose site is down goes without one (the API skips it with the reason), in its place."""
+    from cli.capture import fill_start_pages
+
+    monkeypatch.setenv("SHOPPING", site_server.base_url)
+    monkeypatch.setenv("REDDIT", closed_port_url())
+    configs = [
+        {"task_id": 7, "intent": "find it", "start_url": "__SHOPPING__/index.html", "storage_state": None},
+        {"task_id": 8, "intent": "post it", "start_url": "__REDDIT__/forums", "storage_state": None},
+        {"task_id": 9, "intent": "keep it", "start_url": "http://x.test/", "state": "Tab 0 (current): X"},
+    ]
+    sent = json.loads(fill_start_pages(json.dumps(configs).encode(), tmp_path / ".auth", None))
+    jobs, rejected = config_jobs(sent, SearchOptions())
+    assert [j.request.task_id for j in jobs] == ["7", "9"]
+    assert jobs[0].request.start_url == site_server.url("index.html")
+    with launch_chromium() as running:  # the page observe() gives there
+        env = BrowserEnv(running.browser, EnvConfig(allowed_hosts=("127.0.0.1",)))
+        observed = env.reset(site_server.url("index.html")).text
+        env.close()
+    assert without_ids(jobs[0].request.observation) == without_ids(observed)
+    assert [(r.index, r.task_id) for r in rejected] == [(1, "8")] and "no start page" in rejected[0].reason
+    assert sent[2] == configs[2]  # a config with its page is sent as it came
+    everything_there = json.dumps(configs[2:]).encode()
+    assert fill_start_pages(everything_there, tmp_path, None) == everything_there  # nothing launched

@@ -79,7 +79,7 @@ def demo(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Demo]:
     settings = Settings(_env_file=None, database_url=f"sqlite:///{out / 'websynth-demo.db'}")
     settings.search.auth_token = TOKEN
     engine = make_engine(settings.database_url)
-    service = JobService(session_factory(engine), settings, enqueue=lambda _job_id: None)
+    service = JobService(session_factory(engine), settings, enqueue=lambda *_: None)
     (job,) = service.list_jobs().items
     with running_server(create_app(settings, service=service)) as url:
         yield Demo(out, job.id, url)
@@ -248,16 +248,23 @@ def test_the_standalone_file_shows_the_same_tree_with_no_server(browser: Browser
 # --- a running job ---------------------------------------------------------------------------------
 
 
-class GatedPolicy:
+class ScriptedGatedPolicy:
     """The example site's scripted policy, waiting for the test's go before each expansion."""
 
     def __init__(self, settings: Settings) -> None:
         self.policy = Policy(ScriptedBackend(scripted.policy), settings.policy)
         self.backend = self.policy.backend  # what the runner's health check reads
         self.gate = threading.Semaphore(0)
+        self.opened = threading.Event()
+
+    def open(self) -> None:
+        """Let every later call through (and any waiting one)."""
+        self.opened.set()
+        self.gate.release()
 
     async def propose(self, request: Any) -> Any:
-        await asyncio.to_thread(self.gate.acquire, timeout=60)
+        if not self.opened.is_set():
+            await asyncio.to_thread(self.gate.acquire, timeout=60)
         return await self.policy.propose(request)
 
 
@@ -266,7 +273,7 @@ def test_the_page_of_a_running_job_advances_without_a_reload(browser: Browser, p
     settings.search.auth_token = TOKEN
     engine = make_engine(pg_url)
     sessions = session_factory(engine)
-    service = JobService(sessions, settings, enqueue=lambda _job_id: None)
+    service = JobService(sessions, settings, enqueue=lambda *_: None)
     site = load_site()
     iterations = 4
     job = service.submit(
@@ -278,7 +285,7 @@ def test_the_page_of_a_running_job_advances_without_a_reload(browser: Browser, p
             parallel=1,  # one expansion per batch: one gate opening commits one iteration
         )
     )
-    policy = GatedPolicy(settings)
+    policy = ScriptedGatedPolicy(settings)
     env = local_environment(
         settings,
         sessions,
@@ -311,6 +318,7 @@ def test_the_page_of_a_running_job_advances_without_a_reload(browser: Browser, p
                 assert page.locator("g.node").count() == nodes > done
                 assert page.text_content("#s-iterations") == f"{done} / {iterations}"
                 assert page.locator("#timeline path.timeline-line").count() == 1
+            policy.open()  # extraction asks the policy for closing steps: no more gating
             page.wait_for_function("document.body.dataset.status === 'succeeded'", timeout=WAIT_MS)
             assert page.evaluate("window.sameDocument") is True
             assert page.locator("#live").is_hidden()
@@ -319,7 +327,6 @@ def test_the_page_of_a_running_job_advances_without_a_reload(browser: Browser, p
             assert options == 2 + len(trajectories) > 2  # the extracted trajectories appeared
             page.close()
     finally:
-        for _ in range(iterations + 5):
-            policy.gate.release()
+        policy.open()
         runner.join(timeout=60)
         engine.dispose()

@@ -71,7 +71,9 @@ def search_api(tmp_path: Path) -> Iterator[Api]:
     worker = threading.Thread(target=work, daemon=True)
     worker.start()
 
-    app = create_app(settings, service=JobService(sessions, settings, queued.put))
+    app = create_app(
+        settings, service=JobService(sessions, settings, lambda job_id, _message_id: queued.put(job_id))
+    )
     sock = socket.socket()
     sock.bind(("127.0.0.1", 0))
     server = uvicorn.Server(uvicorn.Config(app, log_level="warning"))

@@ -11,12 +11,13 @@ import os
 import re
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
 from typer.testing import CliRunner
 
-from cli.client import CliError, _report_finished, choose_best, resolve_job_id, stuck_reason
+from cli.client import CliError, _report_finished, choose_best, lost_spend, resolve_job_id, stuck_reason
 from cli.main import app
 from common.actions import extract_action
 from common.db import make_engine, session_factory
@@ -135,6 +136,8 @@ def test_submit_follow_show_and_export_a_job(search_api: Api, tmp_path: Path) ->
 
     code, text = websynth("status", job_id, *auth)
     assert code == 0 and "succeeded iterations 12/12" in text
+    # the phase it ended in (issue 12): the trajectories, after the last model call
+    assert re.search(r"last phase: extracting valuable and rollback trajectories for \d+ s; last call ", text)
 
     code, text = websynth("show", job_id, *auth)
     assert code == 0
@@ -276,6 +279,11 @@ def test_cancel_stops_a_running_job(search_api: Api) -> None:
     code, text = websynth("submit", "--example", "--iterations", "5000", *auth)
     assert code == 0
     job_id = text.split("submitted job ", 1)[1].split()[0]
+    deadline = time.monotonic() + 30
+    while "now:" not in text and time.monotonic() < deadline:  # what the running job is doing
+        code, text = websynth("status", job_id, *auth)
+        time.sleep(0.1)
+    assert re.search(r"running .* now: (waiting|proposing|predicting|scoring|committing) \S", text), text
     code, text = websynth("cancel", job_id, *auth)
     assert code == 0 and "(cancel requested)" in text
     code, text = websynth("submit", "--example", "--iterations", "1", "-f", "--interval", "0.05", *auth)
@@ -328,7 +336,7 @@ def test_the_reason_the_root_was_not_expanded_is_what_show_prints(tmp_path: Path
         world_model=WorldModel(ScriptedBackend(scripted.world_model), settings.world_model),
         reward=Reward(ScriptedBackend(scripted.reward), settings.reward),
     )
-    service = JobService(sessions, settings, enqueue=lambda _job_id: None)
+    service = JobService(sessions, settings, enqueue=lambda *_: None)
     site = load_site()
     config = site.task_config()
     job = service.submit(JobCreate(objective=config["intent"], start_url=config["start_url"],
@@ -423,3 +431,13 @@ def test_an_empty_export_names_the_filters_it_applied(search_api: Api, tmp_path:
 def test_a_min_value_outside_0_to_1_is_refused(tmp_path: Path) -> None:
     code, text = websynth("export", "-o", str(tmp_path / "sft.jsonl"), "--min-value", "2")
     assert code == 2 and "--min-value" in text and "less than or equal to 1" in text
+
+
+def test_show_names_the_spend_outside_committed_batches_only_when_there_is_some() -> None:
+    committed = {"total_tokens": 900, "lost_tokens": 0, "lost_calls": 0, "pending_tokens": 0}
+    committed["spent_tokens"] = 900
+    assert lost_spend(committed) == ""
+    killed = {**committed, "lost_tokens": 120, "lost_calls": 3, "spent_tokens": 1020}
+    assert lost_spend(killed) == "; spent 1,020 (120 lost in 3 uncommitted calls)"
+    running = {**killed, "pending_tokens": 40, "spent_tokens": 1060}
+    assert lost_spend(running) == "; spent 1,060 (120 lost in 3 uncommitted calls, 40 in flight)"

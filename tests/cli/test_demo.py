@@ -98,6 +98,10 @@ def test_the_summary_names_the_files_and_the_numbers(first_run) -> None:
     assert "correct" in text
     cache_hits = int(text.split("page cache:", 1)[1].split("hits")[0])
     assert cache_hits > 0  # branches meet at the same URLs (two links lead to the reviews)
+    # the progress bar's last "best" is the summary's best value (issue 12)
+    best_value = text.split("best value:", 1)[1].split()[0]
+    bar = text.split("summary", 1)[0]
+    assert bar.rsplit("best ", 1)[1].split()[0] == best_value, bar[-400:]
 
 
 def test_the_same_seed_gives_the_same_tree_and_another_seed_another(first_run, tmp_path: Path) -> None:

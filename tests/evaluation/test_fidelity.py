@@ -61,7 +61,7 @@ class ScriptedOracleWorldModel:
         return out
 
 
-class FailingWorldModel:
+class FakeFailingWorldModel:
     async def predict(self, state: NodeState, actions: list[str]) -> list[Prediction | Exception]:
         return [RuntimeError("world model gave no usable page") for _ in actions]
 
@@ -169,7 +169,7 @@ def test_the_oracle_beats_the_copy_floor_on_every_metric(
 
 
 def test_failed_predictions_score_zero_and_are_counted(fixtures: list[RealTransition]) -> None:
-    report = asyncio.run(evaluate_fidelity(fixtures[:3], FailingWorldModel(), None, world_model="broken"))
+    report = asyncio.run(evaluate_fidelity(fixtures[:3], FakeFailingWorldModel(), None, world_model="broken"))
     s = report.summary()
     assert s["failed"] == 3 and s["page_f1"] == 0.0 and s["url_exact"] == 0.0 and s["ranked"] == 0
     assert "no usable page" in report.results[0].error

@@ -51,6 +51,8 @@ def reward_reply(messages: list[Message], *, n: int, seed: int | None, temperatu
             "Let's think step-by-step. That step led away from the goal. "
             "In summary, the next action I will perform is ```go_back```"
         )
+    elif "Are action A and action B redundant?" in messages[-1]["content"]:  # pruning's compare
+        reply = f"Reason: Compared.\nRedundant: {'yes' if (seed or 0) % 2 else 'no'}"
     else:
         reply = f"Reason: The step is partly useful.\nScore: {(seed or 0) % 5 + 1}"
     return [reply] * n

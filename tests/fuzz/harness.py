@@ -1,6 +1,8 @@
 """Runs schemathesis-generated requests against one app and collects what breaks the rules.
 
-The rules every app must keep, whatever the request: no 5xx, only documented status codes, a
+The rules every app must keep, whatever the request: no 5xx (nor a ``/batch`` item that failed
+with ``internal:``, a crash the batch answered as a 200; a model service's 502 ``model_output``,
+the model's reply was unusable, is its documented answer, not a fault), only documented status codes, a
 body and content type that match the documented response, and a 4xx for a request the schema
 forbids. ``positive_data_acceptance`` is left out on purpose: a schema-valid body can still be
 refused for its meaning (a page with no elements), and that 422 is the right answer.
@@ -13,7 +15,7 @@ from typing import Any
 
 import schemathesis
 from fastapi import FastAPI
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 from schemathesis import GenerationMode
 from schemathesis.checks import not_a_server_error
@@ -27,8 +29,43 @@ from schemathesis.specs.openapi.checks import (
 
 from tests.fuzz.strategies import edgy_params, realistic
 
+
+@schemathesis.check
+def no_internal_item_error(ctx: Any, response: Any, case: Any) -> bool | None:
+    """A ``/batch`` answer is a 200 even when an item crashed; an item whose error is
+    ``internal: ...`` (``services.http.item_error``: an unhandled exception) is a server error too."""
+    if response.status_code != 200 or not case.operation.path.endswith("/batch"):
+        return None
+    try:
+        body = response.json()
+    except ValueError:
+        return None
+    results = body.get("results") if isinstance(body, dict) else None
+    for i, item in enumerate(results or []):
+        error = item.get("error") if isinstance(item, dict) else None
+        if isinstance(error, str) and error.startswith("internal:"):
+            raise AssertionError(f"{case.operation.label}: item {i} is a server error inside a 200: {error}")
+    return None
+
+
+@schemathesis.check
+def not_a_server_fault(ctx: Any, response: Any, case: Any) -> bool | None:
+    """``not_a_server_error``, except the model services' documented 502 for a reply the model made
+    unusable (``kind: model_output``, e.g. a request whose ``max_tokens`` cuts the page off): the
+    service worked, the model did not. Any other 5xx, and a 502 of another kind, still fails."""
+    if response.status_code == 502:
+        try:
+            body = response.json()
+        except ValueError:
+            body = None
+        if isinstance(body, dict) and body.get("kind") == "model_output":
+            return None
+    return not_a_server_error(ctx, response, case)
+
+
 CHECKS = [
-    not_a_server_error,
+    not_a_server_fault,
+    no_internal_item_error,
     status_code_conformance,
     content_type_conformance,
     response_headers_conformance,
@@ -66,12 +103,16 @@ def load_schema(
     return schema
 
 
-def fuzz(schema: Any, *, max_examples: int, headers: dict[str, str] | None = None) -> dict[str, str]:
+def fuzz(
+    schema: Any, *, max_examples: int, headers: dict[str, str] | None = None, shrink: bool = True
+) -> dict[str, str]:
     """Every operation's failures, as ``{operation: report}`` (empty when all rules held).
 
     Each operation gets its own derandomized Hypothesis run, so a run is the same on every
-    machine and a failure is shrunk to a small request before it is reported.
+    machine and a failure is shrunk to a small request before it is reported (``shrink=False``:
+    reported as found, for a test that only needs to know the fuzz finds a planted bug).
     """
+    phases = list(Phase) if shrink else [p for p in Phase if p is not Phase.shrink]
     failures: dict[str, str] = {}
     for result in schema.get_all_operations():
         operation = result.ok()
@@ -79,6 +120,7 @@ def fuzz(schema: Any, *, max_examples: int, headers: dict[str, str] | None = Non
         @given(case=operation.as_strategy())
         @settings(
             max_examples=max_examples,
+            phases=phases,
             derandomize=True,
             database=None,
             deadline=None,
@@ -90,6 +132,6 @@ def fuzz(schema: Any, *, max_examples: int, headers: dict[str, str] | None = Non
 
         try:
             check()
-        except Exception as exc:  # schemathesis' FailureGroup, or an exception the app raised
+        except (Exception, BaseExceptionGroup) as exc:  # schemathesis FailureGroup, or an app exception
             failures[operation.label] = f"{type(exc).__name__}: {exc}"
     return failures

@@ -95,6 +95,8 @@ def _realistic(draw: st.DrawFn, body: dict[str, Any]) -> dict[str, Any]:
     for key in ACTION_KEYS & out.keys():
         if isinstance(out[key], str):
             out[key] = draw(actions(ids))
+    if "objective" in out and "observation" in out:  # a search job: it needs its start URL too
+        out["start_url"] = draw(st.sampled_from(["http://shop.test/", "http://127.0.0.1:7770/admin"]))
     for key in ("history", "trajectory"):
         if isinstance(out.get(key), list):
             out[key] = [draw(_step(s)) for s in out[key]]

@@ -6,7 +6,15 @@ import socket
 
 import pytest
 
-from common.llm import BackendSettings, Constraint, LLMError, LLMRequestError, OpenAIBackend, ScriptedBackend
+from common.llm import (
+    BackendSettings,
+    Constraint,
+    LLMError,
+    LLMRequestError,
+    LLMTimeout,
+    OpenAIBackend,
+    ScriptedBackend,
+)
 from common.llm import build_backend as build
 from services.openai_compat import create_app
 from tests.helpers.servers import running_server
@@ -134,14 +142,18 @@ async def test_client_errors_are_not_retried(scripted_echo_app, tiny_backend, me
         await backend.aclose()
 
 
-async def test_a_server_slower_than_the_timeout_fails_after_retries(scripted_echo_app, messages) -> None:
+async def test_a_server_slower_than_the_timeout_is_not_sent_the_request_again(
+    scripted_echo_app, messages
+) -> None:
+    """Issue 12: a timeout is reported with its limit, never re-sent to a server still working on it."""
     slow = FaultInjectingApp(scripted_echo_app, delay_s=1.5)
     with running_server(slow) as url:
-        backend = client(url, timeout_s=0.2, max_retries=1)
-        with pytest.raises(LLMError, match=r"failed after 2 attempts; last: timed out"):
+        backend = client(url, timeout_s=0.2, max_retries=3)
+        with pytest.raises(LLMTimeout, match=r"no answer within 0.2 s") as caught:
             await backend.generate(messages)
         await backend.aclose()
-    assert len(slow.bodies) == 2
+    assert caught.value.limit_s == 0.2
+    assert len(slow.bodies) == 1
 
 
 async def test_connection_refused_fails_after_retries(messages) -> None:

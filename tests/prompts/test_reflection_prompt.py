@@ -31,7 +31,7 @@ REQUEST = ReflectionRequest(
 
 def user_text(request: ReflectionRequest = REQUEST) -> str:
     fields = dict(request)  # the request's own field objects, as the reward role passes them
-    del fields["seed"]
+    del fields["seed"], fields["max_tokens"]  # sampling settings, not prompt fields
     messages = reflection_messages(**fields)
     assert messages[0] == {"role": "system", "content": REFLECTION.system}
     return messages[1]["content"]

@@ -16,6 +16,7 @@ BUILT_TEMPLATES = {
     "element_functionality",
     "state_transition",
     "reflection",
+    "compare",
 }
 
 

@@ -188,3 +188,10 @@ def mcts_config(**knobs: object) -> MCTSConfig:
     """The search's view of a job spec with these knobs, the others at their defaults but W = 1
     (one leaf per batch) unless ``parallel`` is given: most tests pin the one-leaf search."""
     return MCTSConfig.of(JobSpec(**{"parallel": 1, **knobs}))
+
+
+class ScriptedFlatScorer(ScriptedScorer):
+    """Scores every candidate alike, so the seed's tie-breaking decides the tree's shape."""
+
+    async def score(self, objective, items):
+        return [s.__class__(3, "meh", 0.5, s.usage) for s in await super().score(objective, items)]

@@ -22,7 +22,7 @@ from common.settings import RewardSettings, Settings
 from services.reward.role import Reward
 from services.search.jobs import Job, JobService, Trajectory
 from services.search.mcts import Tree
-from services.search.trajectories import ExtractionConfig, extract, sft_records, trajectory_rows
+from services.search.trajectories import ExportStats, ExtractionConfig, extract, sft_records, trajectory_rows
 from tests.search_service.databases import create_database, drop_database
 
 OBJECTIVE = "Find the reviews of the blue kettle"
@@ -130,9 +130,12 @@ def test_the_rest_export_sends_a_shared_step_once_per_job(sessions):
         for job in jobs:
             session.add_all(Trajectory(job_id=job.id, **row) for row in rows)
         ids = [job.id for job in jobs]
-    service = JobService(sessions, Settings(_env_file=None), enqueue=lambda job_id: None)
-    one = [json.loads(line) for line in service.export_lines(job_id=ids[0])]
+    service = JobService(sessions, Settings(_env_file=None), enqueue=lambda *_: None)
+    # the trajectories end in clicks (no policy was asked for a closing stop): left out by default
+    stats = ExportStats()
+    assert list(service.export_lines(job_id=ids[0], stats=stats)) == [] and stats.unfinished == 3
+    one = [json.loads(line) for line in service.export_lines(job_id=ids[0], unfinished=True)]
     assert len(one) == 7 and len({json.dumps(r["messages"]) for r in one}) == 7
-    everything = [json.loads(line) for line in service.export_lines()]
+    everything = [json.loads(line) for line in service.export_lines(unfinished=True)]
     assert Counter(r["job_id"] for r in everything) == {ids[0]: 7, ids[1]: 7}  # per job, not across
     assert len(service.trajectories(ids[0]).items[1].steps) == 3  # the stored trajectory is whole

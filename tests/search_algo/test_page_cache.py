@@ -73,24 +73,26 @@ class _InPlaceSite:
     list_page = head + "\t[2] tab 'Reviews' selected: False"
     reviews_page = head + "\t[2] tab 'Reviews' selected: True"
 
-    class Proposer:
+    class ScriptedInPlaceProposer:
         async def propose(self, state):
             action = "click [5]" if state.depth == 0 else "click [2]"
             return Proposal([Candidate(action=action, reasoning="go on")])
 
-    class Predictor:
+    class ScriptedInPlacePredictor:
         async def predict(self, state, actions):
             page = _InPlaceSite.list_page if state.depth == 0 else _InPlaceSite.reviews_page
             return [Prediction(observation=page, url=_InPlaceSite.list_url) for _ in actions]
 
-    class Scorer:
+    class ScriptedInPlaceScorer:
         async def score(self, objective, items):
             return [Score(score=3, reason="ok", value=0.5) for _ in items]
 
 
 def test_an_in_place_change_on_the_same_url_is_not_replaced_by_the_cached_page():
     site = _InPlaceSite
-    models = Models(site.Proposer(), site.Predictor(), site.Scorer())
+    models = Models(
+        site.ScriptedInPlaceProposer(), site.ScriptedInPlacePredictor(), site.ScriptedInPlaceScorer()
+    )
     root = "Tab 0 (current): Home\n\n[1] RootWebArea 'Home' focused: True\n\t[5] link 'List'"
     tree = Tree.new("read the reviews", root, "http://shop.test/")
     cache = page_cache()

@@ -11,7 +11,15 @@ import pytest
 from services.search.mcts import ModelOutage, Models, SearchProgress, StopReason, Tree, search, select_batch
 
 from .invariants import check_tree
-from .site import OBJECTIVE, ScriptedPredictor, ScriptedProposer, ScriptedScorer, mcts_config, page_cache
+from .site import (
+    OBJECTIVE,
+    ScriptedFlatScorer,
+    ScriptedPredictor,
+    ScriptedProposer,
+    ScriptedScorer,
+    mcts_config,
+    page_cache,
+)
 
 
 def run(coro):
@@ -110,6 +118,13 @@ def test_the_same_seed_and_w_give_the_same_tree_in_fewer_wider_batches(site):
     one = searched(site, mcts_config(iterations=16, seed=5, parallel=1))
     assert shape(four.tree) == shape(again.tree)
     assert four.tree.to_dict() == again.tree.to_dict()
+    # with every candidate scored alike the seed decides ties: the same seed repeats, another differs
+    def tied(seed: int) -> list[tuple]:
+        models = Models(ScriptedProposer(site), ScriptedPredictor(site), ScriptedFlatScorer(site))
+        return shape(searched(site, mcts_config(iterations=6, seed=seed, parallel=4), models).tree)
+
+    assert tied(5) == tied(5)
+    assert tied(6) != tied(5)
     assert len(four.reports) < len(one.reports)
     # this small site is searched to exhaustion either way (W changing the tree: test_golden.py)
     assert four.stop_reason == one.stop_reason == StopReason.EXHAUSTED

@@ -28,6 +28,7 @@ from .invariants import drive, goal_nodes, run
 from .site import (
     GOAL_PATH,
     OBJECTIVE,
+    ScriptedFlatScorer,
     ScriptedPredictor,
     ScriptedProposer,
     ScriptedScorer,
@@ -91,11 +92,11 @@ def test_one_batched_call_per_role_per_expansion(site):
 
 
 def test_all_children_at_value_zero_do_not_crash_and_ties_fall_to_the_generator(site):
-    class ZeroScorer(ScriptedScorer):
+    class ScriptedZeroScorer(ScriptedScorer):
         async def score(self, objective, items):
             return [s.__class__(1, "useless", 0.0, s.usage) for s in await super().score(objective, items)]
 
-    models = Models(ScriptedProposer(site), ScriptedPredictor(site), ZeroScorer(site))
+    models = Models(ScriptedProposer(site), ScriptedPredictor(site), ScriptedZeroScorer(site))
     tree, reason, progress, _ = run(drive(site, mcts_config(iterations=8, seed=5), models=models))
     assert reason == StopReason.ITERATIONS and progress.iterations == 8
     assert all(n.value == 0.0 for n in tree) and not goal_nodes(tree)
@@ -103,11 +104,11 @@ def test_all_children_at_value_zero_do_not_crash_and_ties_fall_to_the_generator(
 
 
 def test_no_candidates_marks_the_node_and_the_tree_is_exhausted(site):
-    class EmptyProposer:
+    class ScriptedEmptyProposer:
         async def propose(self, state):
             return Proposal(candidates=[], error="shortfall: 0 of 3 replies parsed")
 
-    models = Models(EmptyProposer(), ScriptedPredictor(site), ScriptedScorer(site))
+    models = Models(ScriptedEmptyProposer(), ScriptedPredictor(site), ScriptedScorer(site))
     tree, reason, progress, _ = run(drive(site, mcts_config(iterations=5), models=models))
     assert reason == StopReason.EXHAUSTED and progress.iterations == 1 and len(tree) == 1
     assert tree.root.unexpandable_reason == "no valid candidates (shortfall: 0 of 3 replies parsed)"
@@ -115,7 +116,7 @@ def test_no_candidates_marks_the_node_and_the_tree_is_exhausted(site):
 
 
 def test_malformed_and_duplicate_candidates_are_dropped(site):
-    class SloppyProposer:
+    class ScriptedSloppyProposer:
         async def propose(self, state):
             actions = [
                 "click [1173]",
@@ -127,15 +128,15 @@ def test_malformed_and_duplicate_candidates_are_dropped(site):
             ]
             return Proposal(candidates=[Candidate(action=a) for a in actions])
 
-    models = Models(SloppyProposer(), ScriptedPredictor(site), ScriptedScorer(site))
+    models = Models(ScriptedSloppyProposer(), ScriptedPredictor(site), ScriptedScorer(site))
     tree, *_ = run(drive(site, mcts_config(iterations=1), models=models))
     assert [c.action for c in tree.children(0)] == ["click [1173]", "stop [N/A]"]
 
-    class GarbageProposer:
+    class ScriptedGarbageProposer:
         async def propose(self, state):
             return Proposal(candidates=[Candidate(action="klick [3]"), Candidate(action="")])
 
-    models = Models(GarbageProposer(), ScriptedPredictor(site), ScriptedScorer(site))
+    models = Models(ScriptedGarbageProposer(), ScriptedPredictor(site), ScriptedScorer(site))
     tree, reason, *_ = run(drive(site, mcts_config(iterations=3), models=models))
     assert (
         tree.root.unexpandable_reason == "no valid candidates (2 malformed)"
@@ -200,12 +201,12 @@ def test_every_child_failing_marks_the_parent_unexpandable(site):
         async def predict(self, state, actions):
             raise ConnectionError("world model unreachable")
 
-    class NoStopProposer(ScriptedProposer):
+    class ScriptedNoStopProposer(ScriptedProposer):
         async def propose(self, state):
             p = await super().propose(state)
             return Proposal([c for c in p.candidates if not c.action.startswith("stop")], p.usage)
 
-    models = Models(NoStopProposer(site), FakeDownWorldModel(), ScriptedScorer(site))
+    models = Models(ScriptedNoStopProposer(site), FakeDownWorldModel(), ScriptedScorer(site))
     tree, reason, *_ = run(drive(site, mcts_config(iterations=5), models=models))
     assert tree.root.expanded and len(tree) == 3 and tree.root.value == 0.0
     assert tree.root.unexpandable_reason.startswith("every child failed (world model failed: ConnectionError")
@@ -271,21 +272,21 @@ def test_scores_outside_zero_one_and_short_batches_are_failures(site):
     assert "returned 1 results for 2 actions" in tree.children(0)[0].reason
 
 
-def test_the_same_seed_gives_the_same_tree_node_for_node(site):
-    config = mcts_config(iterations=15, seed=11)
-    first, *_ = run(drive(site, config, cache=page_cache()))
-    second, *_ = run(drive(site, config, cache=page_cache()))
-    assert first.to_dict() == second.to_dict()
+def test_the_same_seed_gives_the_same_tree_node_for_node_and_another_seed_another(site):
+    def tree_of(seed: int) -> dict:
+        models = Models(ScriptedProposer(site), ScriptedPredictor(site), ScriptedFlatScorer(site))
+        tree, *_ = run(drive(site, mcts_config(iterations=15, seed=seed), models=models, cache=page_cache()))
+        return tree.to_dict()
+
+    first = tree_of(11)
+    assert tree_of(11) == first
+    assert tree_of(12) != first  # the seed is used: a repeat is not just a constant search
 
 
 def test_different_seeds_break_ties_differently(site):
-    class FlatScorer(ScriptedScorer):
-        async def score(self, objective, items):
-            return [s.__class__(3, "meh", 0.5, s.usage) for s in await super().score(objective, items)]
-
     shapes = set()
     for seed in range(6):
-        models = Models(ScriptedProposer(site), ScriptedPredictor(site), FlatScorer(site))
+        models = Models(ScriptedProposer(site), ScriptedPredictor(site), ScriptedFlatScorer(site))
         tree, *_ = run(drive(site, mcts_config(iterations=4, seed=seed), models=models))
         shapes.add(tuple((n.parent_id, n.action) for n in tree))
     assert len(shapes) > 1

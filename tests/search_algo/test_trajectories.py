@@ -50,7 +50,7 @@ def reflection_reply(messages, *, n, seed, temperature):
     ] * n
 
 
-class RecordingReflector:
+class FakeRecordingReflector:
     """The real reward role on a scripted backend, remembering what it was asked."""
 
     def __init__(self) -> None:
@@ -161,7 +161,7 @@ def test_prune_merges_duplicates_into_the_kept_sibling_and_repeats_into_the_pare
 
 
 def test_prune_uses_the_pluggable_comparer(site):
-    class EverythingRedundant:
+    class ScriptedEverythingRedundant:
         def __init__(self):
             self.pairs = []
 
@@ -170,7 +170,7 @@ def test_prune_uses_the_pluggable_comparer(site):
             return True
 
     tree = pruning_tree(site)
-    comparer = EverythingRedundant()
+    comparer = ScriptedEverythingRedundant()
     pruned = run(prune(tree, comparer)).tree
     assert comparer.pairs  # it was asked
     # everything but the failed child collapses into one chain below the root
@@ -252,7 +252,7 @@ def test_failed_siblings_are_scored_non_stop_nodes_below_the_thresholds():
 
 
 def test_rollback_trajectories_from_a_real_search(site, searched):
-    reflector = RecordingReflector()
+    reflector = FakeRecordingReflector()
     result = run(extract(searched, ExtractionConfig.of(JobSpec()), reflector))
     tree = result.pruned.tree
     assert not result.errors and result.usage.calls == len(reflector.requests)
@@ -310,7 +310,7 @@ def test_rollback_trajectories_from_a_real_search(site, searched):
 
 
 def test_a_failing_reflection_drops_only_its_rollbacks_and_is_reported(site, searched):
-    class FakeFlakyJudge(RecordingReflector):
+    class FakeFlakyJudge(FakeRecordingReflector):
         async def reflect(self, req):
             if req.failed_action.startswith("type"):
                 raise RuntimeError("judge unavailable")
@@ -327,7 +327,7 @@ def test_a_failing_reflection_drops_only_its_rollbacks_and_is_reported(site, sea
 def test_a_tree_without_anything_valuable_gives_no_trajectories():
     tree = Tree.new(OBJECTIVE, "root page", "http://x/")
     tree.add_child(0, action="click [1]", observation="p", reward_value=0.0, value=0.0)
-    result = run(extract(tree, ExtractionConfig.of(JobSpec()), RecordingReflector()))
+    result = run(extract(tree, ExtractionConfig.of(JobSpec()), FakeRecordingReflector()))
     assert result.valuable == [] and result.rollback == [] and not result.errors
     assert list(sft_records(trajectory_rows(OBJECTIVE, result.trajectories))) == []
 
@@ -341,7 +341,7 @@ def test_without_a_reflector_there_are_no_rollbacks(searched):
 
 
 def test_jsonl_records_are_the_policy_prompt_and_the_paper_answer(site, searched):
-    result = run(extract(searched, ExtractionConfig.of(JobSpec()), RecordingReflector()))
+    result = run(extract(searched, ExtractionConfig.of(JobSpec()), FakeRecordingReflector()))
     rows = trajectory_rows(OBJECTIVE, result.trajectories)
     records = list(sft_records(rows, job_id="job-1", task_id="7"))
     assert len(records) == sum(len(t.steps) for t in result.trajectories)

@@ -47,14 +47,18 @@ FINISHED = {"succeeded", "failed", "cancelled"}
 
 
 class WorkerProcess:
-    """``celery -A services.search.celery_app worker`` on the test's queue."""
+    """``celery -A services.search.celery_app worker`` on the test's queue, prefetching one message
+    (``-c 1``: Celery's default concurrency is the CPU count, also for the solo pool, and a frozen
+    worker would hold a second job's message hostage)."""
 
-    def __init__(self, env: dict[str, str], queue: str, log_path: Path) -> None:
+    def __init__(
+        self, env: dict[str, str], queue: str, log_path: Path, pool: tuple[str, ...] = ("solo", "1")
+    ) -> None:
         self.log_path = log_path
         self._log = open(log_path, "ab")  # noqa: SIM115 (closed in stop/kill)
         cmd = [
             sys.executable, "-m", "celery", "-A", "services.search.celery_app", "worker",
-            "-Q", queue, "--pool", "solo", "-n", f"{uuid.uuid4().hex[:8]}@%h",
+            "-Q", queue, "--pool", pool[0], "-c", pool[1], "-n", f"{uuid.uuid4().hex[:8]}@%h",
             "--without-gossip", "--without-mingle", "-l", "INFO",
         ]  # fmt: skip
         self.proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=self._log, stderr=subprocess.STDOUT)
@@ -89,10 +93,12 @@ class Stack:
     tmp: Path
     sessions: Any
     workers: list[WorkerProcess] = field(default_factory=list)
+    app: Any = None  # the search API's app (its reconciler loop is ``app.state.reconciler``)
 
-    def start_worker(self) -> WorkerProcess:
+    def start_worker(self, pool: tuple[str, ...] = ("solo", "1")) -> WorkerProcess:
+        """A worker process; ``pool`` is Celery's ``--pool`` and ``-c`` (default: one solo slot)."""
         log_path = self.tmp / f"worker{len(self.workers)}.log"
-        worker = WorkerProcess(self.env, self.settings.search.queue, log_path)
+        worker = WorkerProcess(self.env, self.settings.search.queue, log_path, pool)
         self.workers.append(worker)
         return worker
 
@@ -120,11 +126,20 @@ class Stack:
             time.sleep(0.05)
 
 
-def stack_settings(db_url: str, queue: str, namespace: str, urls: dict[str, str], **search: Any) -> Settings:
+def stack_settings(
+    db_url: str,
+    queue: str,
+    namespace: str,
+    urls: dict[str, str],
+    *,
+    redis_url: str = REDIS,
+    broker_url: str = BROKER,
+    **search: Any,
+) -> Settings:
     return Settings(
         database_url=db_url,
-        redis_url=REDIS,
-        broker_url=BROKER,
+        redis_url=redis_url,
+        broker_url=broker_url,
         policy={"url": urls["policy"], "auth_token": MODEL_TOKEN},
         world_model={"url": urls["world_model"], "auth_token": MODEL_TOKEN},
         reward={"url": urls["reward"], "auth_token": MODEL_TOKEN},
@@ -177,33 +192,78 @@ def model_services(script: Script, stack: ExitStack) -> dict[str, str]:
     return urls
 
 
-def build_stack(script: Script, tmp: Path, exit_stack: ExitStack, **search: Any) -> Stack:
-    db_url = create_database()
-    exit_stack.callback(drop_database, db_url)
+def build_stack(
+    script: Script,
+    tmp: Path,
+    exit_stack: ExitStack,
+    *,
+    db_url: str | None = None,
+    redis_url: str = REDIS,
+    broker_url: str = BROKER,
+    **search: Any,
+) -> Stack:
+    """The stack on the machine's servers, or on the ones a fault test started (``db_url`` a
+    migrated database, ``redis_url``, ``broker_url``); its own database, queue and keys go afterwards."""
+    if db_url is None:
+        db_url = create_database()
+        exit_stack.callback(drop_database, db_url)
     queue = f"websynth.test.{uuid.uuid4().hex[:10]}"
     namespace = f"websynth_test_{uuid.uuid4().hex[:10]}"
-    exit_stack.callback(_delete_queue, queue)
-    exit_stack.callback(_delete_keys, namespace)
-    settings = stack_settings(db_url, queue, namespace, model_services(script, exit_stack), **search)
-    api_server = LocalServer(search_app(settings)).start()
+    exit_stack.callback(_delete_queue, queue, broker_url)
+    exit_stack.callback(_delete_keys, namespace, redis_url)
+    urls = model_services(script, exit_stack)
+    settings = stack_settings(
+        db_url, queue, namespace, urls, redis_url=redis_url, broker_url=broker_url, **search
+    )
+    app = search_app(settings)
+    api_server = LocalServer(app).start()
     exit_stack.callback(api_server.stop)
     api = httpx.Client(base_url=api_server.url, headers={"Authorization": f"Bearer {API_TOKEN}"}, timeout=30)
     exit_stack.callback(api.close)
     engine = make_engine(db_url)
     exit_stack.callback(engine.dispose)
-    stack = Stack(settings, worker_env(settings), api, script, tmp, session_factory(engine))
+    stack = Stack(settings, worker_env(settings), api, script, tmp, session_factory(engine), app=app)
     exit_stack.callback(lambda: [w.stop() for w in stack.workers])
     return stack
 
 
-def _delete_queue(queue: str) -> None:
-    with Connection(BROKER) as conn:
-        conn.default_channel.queue_delete(queue)
+def _delete_queue(queue: str, broker_url: str = BROKER) -> None:
+    try:
+        with Connection(broker_url, connect_timeout=3) as conn:
+            conn.default_channel.queue_delete(queue)
+    except Exception:
+        if broker_url == BROKER:
+            raise
 
 
-def _delete_keys(namespace: str) -> None:
-    client = redis.Redis.from_url(REDIS)
-    keys = list(client.scan_iter(match=f"{namespace}:*", count=500))
-    if keys:
-        client.unlink(*keys)
-    client.close()
+def _delete_keys(namespace: str, redis_url: str = REDIS) -> None:
+    client = redis.Redis.from_url(redis_url, socket_timeout=3)
+    try:
+        keys = list(client.scan_iter(match=f"{namespace}:*", count=500))
+        if keys:
+            client.unlink(*keys)
+    except redis.exceptions.ConnectionError:  # a fault test's own Redis, stopped already
+        if redis_url == REDIS:
+            raise
+    finally:
+        client.close()
+
+
+class FakeRestartingService:
+    """Answers 503 ``unavailable`` to the requests under ``path`` (single or batch) numbered in
+    ``down`` (1-based), as a restarting model server does; every other request reaches ``app``."""
+
+    def __init__(self, app: Any, down: range, path: str = "/v1/propose") -> None:
+        self.app, self.down, self.path, self.calls = app, down, path, 0
+
+    async def __call__(self, scope: Any, receive: Any, send: Any) -> None:
+        if scope["type"] == "http" and scope["path"].startswith(self.path):
+            self.calls += 1
+            if self.calls in self.down:
+                body = b'{"detail": "restarting", "kind": "unavailable"}'
+                length = str(len(body)).encode()
+                headers = [(b"content-type", b"application/json"), (b"content-length", length)]
+                await send({"type": "http.response.start", "status": 503, "headers": headers})
+                await send({"type": "http.response.body", "body": body})
+                return
+        await self.app(scope, receive, send)

@@ -86,6 +86,11 @@ def test_submit_stores_resolved_settings_and_queues_it(client: TestClient, queue
         ({"iterations": 0}, "iterations: Input should be greater than or equal to 1"),
         ({"observation": None}, "observation: Input should be a valid string"),
         ({"k": 99}, "k: Input should be less than or equal to 32"),
+        # a job needs its start page and its URL (issue 12), and says how to get them
+        ({"start_url": ""}, "no start_url: the job needs the URL of its start page (`websynth capture URL`"),
+        ({"observation": ""}, "observation: String should have at least 1 character"),
+        ({"policy_timeout_s": 0}, "policy_timeout_s: Input should be greater than 0"),
+        ({"policy_max_tokens": 0}, "policy_max_tokens: Input should be greater than or equal to 1"),
     ],
 )
 def test_bad_job_is_refused_with_its_reason_and_nothing_is_queued(
@@ -129,6 +134,7 @@ def test_bulk_webarena_configs_accept_those_with_a_start_page_and_give_a_reason_
         "not a config",
         {"state": states[1]["state"], "start_url": "x"},
         dict(lite[2], state="no tree here"),
+        dict(lite[3], state=states[0]["state"], start_url=""),
     ]
     answer = client.post("/v1/jobs/bulk", params={"iterations": 3, "seed": 5}, content=json.dumps(body))
     assert answer.status_code == 201
@@ -136,9 +142,10 @@ def test_bulk_webarena_configs_accept_those_with_a_start_page_and_give_a_reason_
     assert [j["task_id"] for j in result["accepted"]] == [str(lite[0]["task_id"])]
     assert result["accepted"][0]["objective"] == lite[0]["intent"]
     reasons = {r["index"]: r["reason"] for r in result["rejected"]}
-    assert set(reasons) == {1, 2, 3, 4}
+    assert set(reasons) == {1, 2, 3, 4, 5}
     assert "no start page" in reasons[1] and "must be a JSON object" in reasons[2]
     assert "no objective" in reasons[3] and "no elements" in reasons[4]
+    assert reasons[5].startswith("no start_url")
     job = client.get(f"/v1/jobs/{result['accepted'][0]['id']}").json()
     assert job["settings"]["iterations"] == 3 and job["settings"]["seed"] == 5
     assert queued_messages(queue) == 1
@@ -223,3 +230,66 @@ def test_a_down_broker_is_named_without_its_password_with_the_setting(pg_url: st
     assert "the broker at amqp://guest:**@127.0.0.1:1// did not take them" in detail
     assert "s3cret" not in detail
     assert "WEBSYNTH_BROKER_URL" in detail and "submit again" in detail
+
+
+def test_the_token_is_checked_before_a_byte_of_the_body_is_read(client: TestClient) -> None:
+    """A request without the token gets its 401 from the headers: the app never asks for the body."""
+    import asyncio
+
+    received: list[dict] = []
+    sent: list[dict] = []
+
+    async def receive() -> dict:
+        received.append({})
+        return {"type": "http.request", "body": b"x" * 1_000_000, "more_body": True}
+
+    async def send(message: dict) -> None:
+        sent.append(message)
+
+    scope = {
+        "type": "http", "asgi": {"version": "3.0"}, "http_version": "1.1", "method": "POST",
+        "path": "/v1/jobs/bulk", "raw_path": b"/v1/jobs/bulk", "query_string": b"", "root_path": "",
+        "headers": [(b"content-type", b"application/json"), (b"content-length", b"50000000")],
+        "client": ("127.0.0.1", 1), "server": ("127.0.0.1", 80), "scheme": "http",
+    }  # fmt: skip
+    asyncio.run(client.app(scope, receive, send))
+    assert sent[0]["status"] == 401 and received == []
+
+
+def test_caps_on_start_pages_and_jobs_per_bulk_submit_answer_413_naming_the_limit(
+    pg_url: str, queue: str, site: Site, fixtures_dir: Path
+) -> None:
+    settings = Settings(database_url=pg_url, broker_url=BROKER)
+    settings.search.queue, settings.search.auth_token = queue, TOKEN
+    settings.search.max_start_page_bytes = len(site.root_page.encode()) - 1
+    settings.search.max_bulk_jobs = 2
+    with TestClient(create_app(settings), headers={"Authorization": f"Bearer {TOKEN}"}) as small:
+        page = small.post("/v1/jobs", json=job_body(site))
+        assert page.status_code == 413 and "WEBSYNTH_SEARCH__MAX_START_PAGE_BYTES" in page.json()["detail"]
+        many = [{"intents": ["a", "b", "c"], "start_url": site.root_url, "state": "[1] link 'x'"}]
+        bulk = small.post("/v1/jobs/bulk", content=json.dumps(many))
+        assert bulk.status_code == 413 and "3 jobs, over the limit of 2" in bulk.json()["detail"]
+        assert small.get("/v1/jobs").json()["total"] == 0
+    assert queued_messages(queue) == 0
+
+
+def test_a_bulk_config_of_many_intents_is_not_copied_into_every_job(client: TestClient, pg_url: str) -> None:
+    intents = [f"intent number {i}" for i in range(40)]
+    config = {
+        "intents": intents,
+        "task_ids": list(range(40)),
+        "start_url": "http://x/",
+        "state": "[1] link 'x'",
+    }
+    answer = client.post("/v1/jobs/bulk", content=json.dumps([config]))
+    assert answer.status_code == 201 and len(answer.json()["accepted"]) == 40
+    from sqlalchemy import create_engine, text
+
+    engine = create_engine(pg_url)
+    with engine.connect() as conn:
+        stored = [row[0] for row in conn.execute(text("SELECT task_config FROM jobs ORDER BY task_id::int"))]
+    engine.dispose()
+    assert [c["intent"] for c in stored] == intents and [c["task_id"] for c in stored] == [
+        str(i) for i in range(40)
+    ]
+    assert all("intents" not in c and "task_ids" not in c and "state" not in c for c in stored)

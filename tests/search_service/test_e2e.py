@@ -70,7 +70,13 @@ def test_rest_job_completes_with_tree_in_postgres_cache_hits_and_sft_export(make
     assert cost["model_calls"] == sum(r["calls"] for r in cost["by_role"].values())
     roles = cost["by_role"].values()
     assert cost["total_tokens"] == sum(r["prompt_tokens"] + r["completion_tokens"] for r in roles)
-    assert cost["by_role"]["policy"]["calls"] == 10
+    with stack.sessions() as s:  # extraction's closing-step calls come after the search's
+        closing = s.scalar(
+            select(func.count()).where(
+                ModelCall.job_id == job["id"], ModelCall.role == "policy", ModelCall.iteration.is_(None)
+            )
+        )
+    assert cost["by_role"]["policy"]["calls"] == 10 + closing
 
     # Trajectories: valuable ones end at a valuable node, rollback ones go back from a failed sibling.
     items = stack.api.get(f"/v1/jobs/{job['id']}/trajectories").json()["items"]
@@ -82,6 +88,13 @@ def test_rest_job_completes_with_tree_in_postgres_cache_hits_and_sft_export(make
         assert path[0] == 0 and by_index[path[-1]].value >= 0.7
         if t["kind"] == "rollback":
             assert t["steps"][0]["action"] == "go_back"
+        assert t["finished"] == t["steps"][-1]["action"].startswith("stop [")
+    not_stopped = [
+        t
+        for t in items
+        if t["kind"] == "valuable" and not (by_index[t["node_path"][-1]].action or "").startswith("stop")
+    ]
+    assert closing == len(not_stopped) > 0  # the policy was asked once on each such target
     assert done["progress"]["trajectories"] == len(items)
 
     # The SFT export: one valid system/user/assistant record per distinct trajectory step (a step
@@ -91,7 +104,8 @@ def test_rest_job_completes_with_tree_in_postgres_cache_hits_and_sft_export(make
     records = [json.loads(line) for line in export.text.splitlines()]
     chats = [json.dumps(r["messages"], sort_keys=True) for r in records]
     assert len(set(chats)) == len(chats)
-    assert set(chats) == {json.dumps(s["messages"], sort_keys=True) for t in items for s in t["steps"]}
+    finished = [t for t in items if t["finished"]]  # the export leaves unfinished ones out
+    assert set(chats) == {json.dumps(s["messages"], sort_keys=True) for t in finished for s in t["steps"]}
     for record in records:
         validate_record(record)
         assert record["job_id"] == job["id"] and record["task_id"] == "task-1"

@@ -55,7 +55,7 @@ def ran() -> Iterator[Ran]:
     try:
         sessions = session_factory(engine)
         settings = Settings(_env_file=None, database_url=url, search={"auth_token": TOKEN})
-        service = JobService(sessions, settings, enqueue=lambda _job_id: None)
+        service = JobService(sessions, settings, enqueue=lambda *_: None)
         site = load_site()
         job = service.submit(
             JobCreate(
@@ -161,9 +161,12 @@ def test_each_node_lists_the_calls_that_made_it_and_the_one_that_expanded_it(ran
             assert summary["page_cache"] == "hit"  # its URL was known: the cached page, no model
         for call in detail["calls"]:
             assert call["prompt_tokens"] > 0 and call["completion_tokens"] > 0 and call["latency_s"] >= 0
-    # every search call is some node's; only extraction's reflections are the job's alone
-    assert attributed == sum(1 for c in calls if c.role != "reflection")
-    assert all(c.node_index is None for c in calls if c.role == "reflection")
+    # every search call is some node's; only extraction's calls (reflections, closing-step
+    # proposals, filed under no iteration) are the job's alone
+    extraction = [c for c in calls if c.iteration is None]
+    assert {c.role for c in extraction} == {"reflection", "policy"}
+    assert attributed == len(calls) - len(extraction)
+    assert all(c.node_index is None for c in extraction)
 
 
 def test_a_node_in_full_has_its_page_reason_and_the_diff_against_its_parents_page(ran: Ran) -> None:

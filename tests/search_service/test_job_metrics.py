@@ -36,7 +36,7 @@ def samples(registry: CollectorRegistry) -> dict[tuple[str, tuple[tuple[str, str
 
 @pytest.fixture
 def service(sessions: sessionmaker[Session]) -> JobService:
-    return JobService(sessions, Settings(_env_file=None), enqueue=lambda _job_id: None)
+    return JobService(sessions, Settings(_env_file=None), enqueue=lambda *_: None)
 
 
 def run_example(service: JobService, iterations: int) -> str:
@@ -70,7 +70,8 @@ def test_the_counters_are_the_sums_of_the_job_rows_and_grow_with_each_job(servic
     assert all(empty[("websynth_jobs", (("status", s),))] == 0 for s in ("queued", "running", "succeeded"))
 
     first = service.get(run_example(service, 4))
-    service.submit(JobCreate(objective="wait", observation="Tab 0 (current): X\n\n[1] RootWebArea 'X'"))
+    page = "Tab 0 (current): X\n\n[1] RootWebArea 'X'"
+    service.submit(JobCreate(objective="wait", start_url="http://x.test/", observation=page))
     after_one = samples(registry)
     assert after_one[("websynth_jobs", (("status", "succeeded"),))] == 1
     assert after_one[("websynth_jobs", (("status", "queued"),))] == 1

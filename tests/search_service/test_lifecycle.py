@@ -98,7 +98,7 @@ def test_a_batch_is_all_or_nothing(sessions, site: Site) -> None:
         store.save_batch(job_id, claim.lease, one_iteration(store, claim, iteration=0))
 
 
-def test_a_job_that_keeps_killing_its_worker_is_failed_after_max_attempts(sessions, site: Site) -> None:
+def test_a_job_that_kills_its_worker_at_one_iteration_is_failed_as_poison(sessions, site: Site) -> None:
     store = JobLifecycle(sessions)
     job_id = new_job(sessions, site)
     for _ in range(3):
@@ -107,4 +107,38 @@ def test_a_job_that_keeps_killing_its_worker_is_failed_after_max_attempts(sessio
     assert isinstance(refused, ClaimRefused) and refused.status == "failed"
     with sessions() as s:
         job = s.get(Job, job_id)
-    assert job.status == "failed" and "gave up after 3 deliveries" in job.error
+    assert job.status == "failed" and "poison: 3 deliveries in a row died at iteration 0" in job.error
+    assert [e["event"] for e in job.history] == ["redelivered", "redelivered", "poison"]
+
+
+def test_deliveries_that_die_after_progress_or_retry_an_outage_are_not_poison(sessions, site: Site) -> None:
+    """A bad night (workers killed at random, the database down) is not a bad job."""
+    store = JobLifecycle(sessions)
+    job_id = new_job(sessions, site)
+    claim = store.claim(job_id, "w", max_attempts=2)
+    assert isinstance(claim, ClaimedJob)
+    # Killed again and again, but each delivery got one iteration further than the one before.
+    for iteration in range(4):
+        store.save_batch(job_id, claim.lease, one_iteration(store, claim, iteration=iteration))
+        claim = store.claim(job_id, "w", max_attempts=2)
+        assert isinstance(claim, ClaimedJob), claim
+    # Retries after the database failed never count, however many there are at one iteration.
+    for _ in range(4):
+        claim = store.claim(job_id, "w", max_attempts=2, infra_retry=True)
+        assert isinstance(claim, ClaimedJob), claim
+    # Two kills in a row at one iteration do.
+    assert isinstance(store.claim(job_id, "w", max_attempts=2), ClaimedJob)
+    refused = store.claim(job_id, "w", max_attempts=2)
+    assert isinstance(refused, ClaimRefused) and "died at iteration 4" in refused.reason
+
+
+def test_a_stale_message_is_refused_once_the_job_was_re_sent(sessions, site: Site) -> None:
+    store = JobLifecycle(sessions)
+    job_id = new_job(sessions, site)
+    with transaction(sessions) as s:
+        s.get(Job, job_id).message_id = "new"
+    refused = store.claim(job_id, "w", max_attempts=3, message_id="old")
+    assert isinstance(refused, ClaimRefused) and "stale message old" in refused.reason
+    with sessions() as s:
+        assert (s.get(Job, job_id).status, s.get(Job, job_id).attempts) == ("queued", 0)
+    assert isinstance(store.claim(job_id, "w", max_attempts=3, message_id="new"), ClaimedJob)

@@ -146,7 +146,12 @@ def test_two_workers_on_one_host_get_distinct_names_and_both_stay_up(tmp_path: P
                                               stdout=out, stderr=subprocess.STDOUT))  # fmt: skip
         deadline = time.monotonic() + 60
         names = [_wait_ready(p, log, deadline) for p, log in zip(procs, logs, strict=True)]
-        time.sleep(1.0)  # the second worker's control queue is declared around "ready"
+        # the control queue is declared around "ready": wait until both workers answer a ping on it
+        app = make_celery(Settings(_env_file=None, broker_url=BROKER, search={"queue": queue}))
+        answered: set[str] = set()
+        while answered != set(names):
+            assert time.monotonic() < deadline, f"only {answered} answered a ping"
+            answered |= {name for reply in app.control.ping(destination=names, timeout=0.5) for name in reply}
         assert all(p.poll() is None for p in procs), [log.read_text()[-2000:] for log in logs]
         assert len(set(names)) == 2 and all(n.startswith("search-") for n in names)
         assert not any("RESOURCE_LOCKED" in log.read_text() for log in logs)

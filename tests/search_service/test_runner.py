@@ -7,17 +7,19 @@ from __future__ import annotations
 import asyncio
 import socket
 import threading
+import uuid
 from contextlib import ExitStack
 from pathlib import Path
 
 import pytest
-from sqlalchemy import select
-from starlette.types import ASGIApp, Receive, Scope, Send
+from sqlalchemy import func, select
+from sqlalchemy.orm import sessionmaker
 
 from common.db import make_engine, session_factory
 from common.db.migrate import upgrade
 from common.llm import LLMRequestError
 from common.llm.scripted import ScriptedBackend
+from common.prompts import COMPARE
 from common.settings import Settings
 from services.app import create_app
 from services.local_server import LocalServer
@@ -28,36 +30,32 @@ from services.search.jobs import JobService, ModelCall
 from services.search.runner import run_job
 from services.search.schemas import JobCreate
 from services.world_model.role import WorldModel
-from tests.search_service.harness import MODEL_TOKEN, model_services
+from tests.search_service.databases import create_database, drop_database
+from tests.search_service.harness import (
+    MODEL_TOKEN,
+    REDIS,
+    FakeRestartingService,
+    _delete_keys,
+    model_services,
+)
 from tests.search_service.scripted_site import OBJECTIVE, Script, Site
 
 
-class FakeRestartingService:
-    """Answers 503 to the propose calls numbered in ``down`` (1-based), as a restarting server does."""
-
-    def __init__(self, app: ASGIApp, down: range) -> None:
-        self.app, self.down, self.calls = app, down, 0
-
-    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] == "http" and scope["path"].startswith("/v1/propose"):
-            self.calls += 1
-            if self.calls in self.down:
-                body = b'{"detail": "restarting", "kind": "unavailable"}'
-                headers = [
-                    (b"content-type", b"application/json"),
-                    (b"content-length", str(len(body)).encode()),
-                ]
-                await send({"type": "http.response.start", "status": 503, "headers": headers})
-                await send({"type": "http.response.body", "body": body})
-                return
-        await self.app(scope, receive, send)
+def postgres_and_redis(stack: ExitStack) -> tuple[str, sessionmaker, str]:
+    """A fresh Postgres database and a Redis key namespace of the test's own, both removed at exit:
+    the runner's outage paths run on the parts production runs on."""
+    url = create_database()
+    stack.callback(drop_database, url)
+    engine = make_engine(url)
+    stack.callback(engine.dispose)
+    namespace = f"websynth_test_{uuid.uuid4().hex[:10]}"
+    stack.callback(_delete_keys, namespace)
+    return url, session_factory(engine), namespace
 
 
 def _run(tmp: Path, site: Site, down: range) -> tuple[dict, list[tuple], int]:
-    url = f"sqlite:///{tmp / 'jobs.db'}"
-    upgrade(url)
-    sessions = session_factory(make_engine(url))
     with ExitStack() as stack:
+        url, sessions, namespace = postgres_and_redis(stack)
         urls = model_services(Script(site), stack)
         policy_settings = Settings(_env_file=None).policy.model_copy(update={"auth_token": MODEL_TOKEN})
         policy = Policy(ScriptedBackend(Script(site).policy), policy_settings)
@@ -70,9 +68,10 @@ def _run(tmp: Path, site: Site, down: range) -> tuple[dict, list[tuple], int]:
             policy={"url": server.url, "auth_token": MODEL_TOKEN},
             world_model={"url": urls["world_model"], "auth_token": MODEL_TOKEN},
             reward={"url": urls["reward"], "auth_token": MODEL_TOKEN},
-            search={"outage_backoff_s": 0.05, "outage_retries": 3},
+            redis_url=REDIS,
+            search={"outage_backoff_s": 0.05, "outage_retries": 3, "cache_namespace": namespace},
         )
-        service = JobService(sessions, settings, enqueue=lambda _job_id: None)
+        service = JobService(sessions, settings, enqueue=lambda *_: None)
         job = service.submit(
             JobCreate(
                 objective=OBJECTIVE,
@@ -83,12 +82,12 @@ def _run(tmp: Path, site: Site, down: range) -> tuple[dict, list[tuple], int]:
                 parallel=1,  # one call per batch: the request count below is exact (W = 4: test_parallel)
             )
         )
-        asyncio.run(run_job(job.id, job_environment(settings, sessions, open_cache=memory_page_cache)))
+        asyncio.run(run_job(job.id, job_environment(settings, sessions)))
         nodes = [
             (n.id, n.parent_id, n.action, n.url, n.value, n.visits, n.terminal_reason, n.unexpandable_reason)
             for n in service.tree(job.id).nodes
         ]
-    return service.get(job.id).model_dump(), nodes, flaky.calls
+        return service.get(job.id).model_dump(), nodes, flaky.calls
 
 
 def test_an_unavailable_policy_mid_job_reruns_the_iteration_and_gives_the_same_tree(
@@ -129,7 +128,7 @@ def test_job_with_world_model_down_fails_naming_it_and_its_command(tmp_path: Pat
             search={"service_wait_s": 0},
         )
         env = job_environment(settings, sessions, open_cache=memory_page_cache)
-        service = JobService(sessions, settings, enqueue=lambda _job_id: None)
+        service = JobService(sessions, settings, enqueue=lambda *_: None)
         request = JobCreate(
             objective=OBJECTIVE, start_url=site.root_url, observation=site.root_page, iterations=3
         )
@@ -145,10 +144,8 @@ def test_job_with_world_model_down_fails_naming_it_and_its_command(tmp_path: Pat
 
 
 def test_a_world_model_that_comes_back_during_the_wait_is_waited_for(tmp_path: Path, site: Site) -> None:
-    url = f"sqlite:///{tmp_path / 'jobs.db'}"
-    upgrade(url)
-    sessions = session_factory(make_engine(url))
     with ExitStack() as stack:
+        url, sessions, namespace = postgres_and_redis(stack)
         urls = model_services(Script(site), stack)
         base = Settings(_env_file=None)
         world_settings = base.world_model.model_copy(update={"auth_token": MODEL_TOKEN})
@@ -157,29 +154,45 @@ def test_a_world_model_that_comes_back_during_the_wait_is_waited_for(tmp_path: P
         # bound but not listening: connections are refused until the "restart" finishes
         late = LocalServer(create_app("world_model", role, world_settings))
         stack.callback(late.stop)
-        timer = threading.Timer(4.0, late.start)  # past the client's own retries (~1.5 s)
-        timer.start()
-        stack.callback(timer.cancel)
+        seen_waiting = threading.Event()
+        stop_watching = threading.Event()
+        stack.callback(stop_watching.set)
         settings = Settings(
             _env_file=None,
             database_url=url,
             policy={"url": urls["policy"], "auth_token": MODEL_TOKEN},
             world_model={"url": late.url, "auth_token": MODEL_TOKEN},
             reward={"url": urls["reward"], "auth_token": MODEL_TOKEN},
-            search={"service_wait_s": 60},
+            redis_url=REDIS,
+            search={"service_wait_s": 60, "cache_namespace": namespace},
         )
-        env = job_environment(settings, sessions, open_cache=memory_page_cache)
-        service = JobService(sessions, settings, enqueue=lambda _job_id: None)
+        env = job_environment(settings, sessions)
+        service = JobService(sessions, settings, enqueue=lambda *_: None)
         request = JobCreate(
             objective=OBJECTIVE, start_url=site.root_url, observation=site.root_page, iterations=3
         )
         job = service.submit(request)
-        result = asyncio.run(run_job(job.id, env))
-        assert late.server.started  # the job ran only once the world model answered
 
-    detail = service.get(job.id)
+        def restart_once_the_job_waits() -> None:
+            """The "restart" finishes once the job's row says it waits for the world model: past
+            the client's own retries, so the job's service wait is what is tested."""
+            while not stop_watching.wait(0.05):
+                phase = service.get(job.id).progress.phase
+                if phase is not None and phase.name == "waiting" and "world model" in phase.detail:
+                    seen_waiting.set()
+                    late.start()
+                    return
+
+        watcher = threading.Thread(target=restart_once_the_job_waits, daemon=True)
+        watcher.start()
+        result = asyncio.run(run_job(job.id, env))
+        watcher.join(timeout=5)
+        assert seen_waiting.is_set() and late.server.started  # the job ran only once the world model answered
+
+        detail = service.get(job.id)
     assert (result.status, detail.status) == ("succeeded", "succeeded")
     assert detail.progress.iterations == 3 and detail.progress.nodes > 1
+    assert detail.progress.cache_misses > 0  # the pages went through Redis
 
 
 @pytest.mark.parametrize(("role", "setting"), [("policy", "POLICY"), ("world_model", "WORLD_MODEL"),
@@ -196,7 +209,7 @@ def test_a_refused_model_token_fails_the_job_naming_the_setting(
         sections[role]["auth_token"] = "not-the-token"
         settings = Settings(_env_file=None, database_url=url, **sections)
         env = job_environment(settings, sessions, open_cache=memory_page_cache)
-        service = JobService(sessions, settings, enqueue=lambda _job_id: None)
+        service = JobService(sessions, settings, enqueue=lambda *_: None)
         request = JobCreate(
             objective=OBJECTIVE, start_url=site.root_url, observation=site.root_page, iterations=3
         )
@@ -224,7 +237,7 @@ def test_runner_without_celery_on_sqlite_with_in_process_roles(tmp_path: Path, s
         world_model=WorldModel(ScriptedBackend(script.world_model), settings.world_model),
         reward=Reward(ScriptedBackend(script.reward), settings.reward),
     )  # fmt: skip
-    service = JobService(sessions, settings, enqueue=lambda _job_id: None)
+    service = JobService(sessions, settings, enqueue=lambda *_: None)
     job = service.submit(
         JobCreate(
             objective=OBJECTIVE, start_url=site.root_url, observation=site.root_page, iterations=6, seed=2
@@ -234,11 +247,18 @@ def test_runner_without_celery_on_sqlite_with_in_process_roles(tmp_path: Path, s
     assert (result.status, result.stop_reason, result.iterations_run) == ("succeeded", "iterations", 6)
     detail = service.get(job.id)
     assert detail.progress.nodes == len(service.tree(job.id).nodes) == result.new_nodes + 1
-    assert detail.cost.by_role["policy"].calls == 6
     # W = 4: one commit per batch (1, 2, 3 selections here), its model calls filed under its start
     with sessions() as s:
         filed = set(s.scalars(select(ModelCall.iteration).where(ModelCall.job_id == job.id)))
-    assert result.batches == 3 and filed == {0, 1, 3, None}  # None: the extraction's reflections
+        closing = s.scalar(
+            select(func.count()).where(
+                ModelCall.job_id == job.id, ModelCall.role == "policy", ModelCall.iteration.is_(None)
+            )
+        )
+    # None: extraction's reflections and closing-step policy calls (one per valuable target without stop)
+    assert result.batches == 3 and filed == {0, 1, 3, None}
+    valuable = [t for t in service.trajectories(job.id).items if t.kind == "valuable"]
+    assert detail.cost.by_role["policy"].calls == 6 + closing and 0 < closing <= len(valuable)
     assert detail.progress.trajectories == len(service.trajectories(job.id).items) > 0
     again = asyncio.run(run_job(job.id, env))  # a duplicate delivery of a finished job does nothing
     assert again.status == "succeeded" and again.iterations_run == 0
@@ -268,7 +288,7 @@ def _local_job(tmp_path: Path, site: Site, name: str, world_backend=None, **knob
         world_model=WorldModel(world_backend or ScriptedBackend(script.world_model), settings.world_model),
         reward=Reward(ScriptedBackend(script.reward), settings.reward),
     )
-    service = JobService(sessions, settings, enqueue=lambda _job_id: None)
+    service = JobService(sessions, settings, enqueue=lambda *_: None)
     request = JobCreate(objective=OBJECTIVE, start_url=site.root_url, observation=site.root_page, **knobs)
     job = service.submit(request)
     assert asyncio.run(run_job(job.id, env)).status == "succeeded"
@@ -310,6 +330,50 @@ def test_a_world_model_that_cannot_continue_a_reply_falls_back_to_one_call_and_t
     job, job_id = _local_job(tmp_path, site, "fallback", world_backend=backend, url_first=True, **knobs)
     assert _nodes(job, job_id) == _nodes(one, one_id)
     detail = job.get(job_id)
-    (note,) = detail.notes
+    (note,) = [n for n in detail.notes if not n.startswith("extraction:")]
     assert "could not continue a reply" in note and "unknown field continue_final_message" in note
     assert set(detail.cost.world_model_by_phase) == {"url", "page", "full"}  # one phase after the first
+
+
+def test_a_judge_comparer_job_asks_the_reward_service_and_counts_its_merges(
+    tmp_path: Path, site: Site
+) -> None:
+    """``comparer: judge``: pruning asks the reward role's compare verb (a scripted judge that calls
+    two actions redundant when they are the same kind of action on one element); the calls are
+    the job's model calls of role compare, and the job's note counts them and the merges."""
+    url = f"sqlite:///{tmp_path / 'judge.db'}"
+    upgrade(url)
+    sessions = session_factory(make_engine(url))
+    settings = Settings(_env_file=None, database_url=url)
+    settings.world_model.llm.max_tokens = 100_000
+    script = Script(site)
+    asked: list[str] = []
+
+    def judge(messages, *, n, seed, temperature):
+        if messages[0]["content"] != COMPARE.system:
+            return script.reward(messages, n=n, seed=seed, temperature=temperature)
+        user = messages[1]["content"]
+        a, b = (user.split(f"ACTION {x}:\n", 1)[1].split("\n", 1)[0] for x in "AB")
+        asked.append(f"{a} | {b}")
+        same = a.split(" [", 1)[0] == b.split(" [", 1)[0] and a.split("]", 1)[0] == b.split("]", 1)[0]
+        return [f"Reason: compared.\nRedundant: {'yes' if same else 'no'}"] * n
+
+    env = local_environment(
+        settings, sessions,
+        policy=Policy(ScriptedBackend(script.policy), settings.policy),
+        world_model=WorldModel(ScriptedBackend(script.world_model), settings.world_model),
+        reward=Reward(ScriptedBackend(judge), settings.reward),
+    )  # fmt: skip
+    service = JobService(sessions, settings, enqueue=lambda *_: None)
+    request = JobCreate(
+        objective=OBJECTIVE, start_url=site.root_url, observation=site.root_page, iterations=8, seed=1,
+        comparer="judge",
+    )  # fmt: skip
+    job = service.submit(request)
+    assert asyncio.run(run_job(job.id, env)).status == "succeeded"
+    detail = service.get(job.id)
+    calls = detail.cost.by_role["compare"].calls
+    assert calls == len(asked) > 0 and detail.cost.by_role["compare"].failures == 0
+    [note] = [n for n in detail.notes if n.startswith("extraction:")]
+    assert f"(the reward judge ({calls} compare calls))" in note
+    assert "pruning merged" in note

@@ -69,7 +69,7 @@ def forum_page(fixture_pages: list[FixturePage]) -> FixturePage:
 
 
 @dataclass
-class ReplyRounds:
+class ScriptedReplyRounds:
     """A scripted reply function: backend call i is answered with ``rounds[i]``.
 
     It records what each call asked for (n, seed, temperature, messages) so tests can check the
@@ -96,11 +96,11 @@ class ReplyRounds:
 
 
 @pytest.fixture
-def scripted() -> Callable[..., ReplyRounds]:
-    """``scripted(round1, round2, ...)``: a ``ReplyRounds`` whose ``.backend`` a role runs on."""
+def scripted() -> Callable[..., ScriptedReplyRounds]:
+    """``scripted(round1, round2, ...)``: a ``ScriptedReplyRounds`` whose ``.backend`` a role runs on."""
 
-    def build(*rounds: list[str]) -> ReplyRounds:
-        return ReplyRounds(list(rounds))
+    def build(*rounds: list[str]) -> ScriptedReplyRounds:
+        return ScriptedReplyRounds(list(rounds))
 
     return build
 

@@ -167,6 +167,8 @@ def test_a_failing_item_fails_only_itself(metric, world_model_service, admin_pag
     assert [r["ok"] for r in results] == [True, False, False, True]
     assert results[0]["result"]["observation"] == forum_page.observation
     assert results[1]["error"].startswith("model_output: world model gave no usable page in 2 attempts")
+    assert results[1]["usage"]["calls"] == 2 and results[1]["usage"]["completion_tokens"] > 0
+    assert results[2].get("usage") is None  # refused before any model call
     assert results[2]["error"].startswith("invalid_input: action 'clik [12]' is not a WebArena action")
     assert results[3]["result"]["url"] == "http://forum.example/forums"
     # the usage of the batch covers the successes and the failed model calls alike (1 + 2 + 0 + 1)
@@ -312,7 +314,10 @@ def test_unknown_paths_and_methods_answer_with_an_error_body(metric, policy_serv
 
 def test_malformed_model_output_is_a_502_with_the_reason(world_model_service, admin_page):
     response = post(world_model_service, "/v1/predict", wm_body(admin_page, "go_back", objective="GARBAGE"))
-    assert_error(response, 502, "model_output", "world model gave no usable page in 2 attempts")
+    body = assert_error(response, 502, "model_output", "world model gave no usable page in 2 attempts")
+    # the two unparsable replies still cost their tokens, and the answer says how many (issue 12)
+    assert body["usage"]["calls"] == 2 and body["usage"]["completion_tokens"] > 0
+    assert body["usage"]["prompt_tokens"] > 0
 
 
 def test_a_failing_backend_is_a_503_with_the_reason(policy_service, admin_page):

@@ -117,6 +117,8 @@ def assert_constrained_replies_are_valid_actions(backend, page, samples: int, ma
 
 
 def assert_world_model_mechanics(backend, page, retries: int, max_tokens: int) -> None:
+    """A reply cut at ``max_tokens`` (a handful) cannot hold a page that parses as a tree, from a
+    random or a 135M model alike: every attempt fails, and each one is counted and reported."""
     observed: list[str] = []
     role = WorldModel(
         backend,
@@ -126,17 +128,11 @@ def assert_world_model_mechanics(backend, page, retries: int, max_tokens: int) -
     action = f"click [{page.ids[0]}]"
     req = WorldModelRequest(observation=page.observation, url=page.url, action=action, seed=0)
     messages = world_model_messages(page.observation, page.url, action)
-    try:
-        resp = asyncio.run(role.predict(req))
-    except RoleError as exc:  # the page stayed malformed: every attempt is counted and reported
-        assert f"{retries + 1} attempts" in str(exc)
-        usage = exc.usage
-        assert usage.calls == retries + 1 == len(observed)
-    else:  # a page that parses as a tree, with a URL of a known source
-        usage = resp.usage
-        assert parse_observation(resp.observation).elements
-        assert resp.url_source in {"model", "derived"}
-        assert len(observed) == usage.calls - 1
+    with pytest.raises(RoleError) as raised:
+        asyncio.run(role.predict(req))
+    assert f"{retries + 1} attempts" in str(raised.value)
+    usage = raised.value.usage
+    assert usage.calls == retries + 1 == len(observed)
     assert usage.prompt_tokens == usage.calls * prompt_tokens(backend, messages)
     assert 0 < usage.completion_tokens <= usage.calls * max_tokens
 

@@ -26,6 +26,7 @@ from services.client import (
     BatchItemError,
     ModelOutputError,
     ServiceClient,
+    ServiceTimeoutError,
     ServiceUnavailableError,
     UnauthorizedError,
 )
@@ -87,6 +88,10 @@ def test_world_model_client_errors_carry_the_servers_reason(world_model_service,
     assert (garbage.status, garbage.kind) == (502, "model_output") and "2 attempts" in garbage.detail
     assert isinstance(batch[0], BatchItemError) and batch[0].kind == "model_output"
     assert isinstance(batch[1], WorldModelResponse) and batch[1].url_source == "model"
+    # the unparsable replies' tokens come back with the failure (the job's cost counts them)
+    for failed in (garbage, batch[0]):
+        assert failed.usage.calls == 2 and failed.usage.completion_tokens > 0 < failed.usage.prompt_tokens
+    assert bad.usage.calls == 0  # refused before any model call
     assert refused.status == 401 and "invalid bearer token" in refused.detail
 
 
@@ -159,7 +164,8 @@ def test_an_unreachable_service_is_reported_as_unavailable(admin_page):
     assert caught.value.kind == "unreachable" and str(port) in caught.value.detail
 
 
-def test_a_service_that_never_answers_times_out(admin_page):
+def test_a_service_that_never_answers_times_out_with_its_limit(admin_page):
+    """A timeout is its own error (not "unavailable"), with the limit, and is never retried."""
     with socket.socket() as silent:  # accepts connections (the kernel backlog) but never replies
         silent.bind(("127.0.0.1", 0))
         silent.listen(8)
@@ -169,9 +175,11 @@ def test_a_service_that_never_answers_times_out(admin_page):
             async with ServiceClient(f"http://127.0.0.1:{port}", timeout=0.3) as client:
                 await client.call(PROPOSE, policy_request(admin_page))
 
-        with pytest.raises(ServiceUnavailableError) as caught:
+        with pytest.raises(ServiceTimeoutError, match=r"within 0.3 s") as caught:
             run(go())
+    assert not isinstance(caught.value, ServiceUnavailableError)
     assert caught.value.kind == "timeout"
+    assert caught.value.limit_s == 0.3
     assert isinstance(caught.value.__cause__, httpx.TimeoutException)
 
 
@@ -215,3 +223,80 @@ def test_unavailability_followed_by_an_answer_succeeds(admin_page):
         resp = run(go(url))
     assert resp.prompt_version == "v1-test"
     assert len(seen) == 2
+
+
+def test_a_model_server_slower_than_the_services_timeout_is_a_504_timeout_naming_the_setting(admin_page):
+    """Issue 12: the policy service's own model call times out; the worker hears a timeout of the
+    policy with the limit and the setting that raises it, not "unavailable", and nothing is re-sent."""
+    asked: list[str] = []
+
+    async def slow_completions(request: Request) -> Response:
+        asked.append(request.url.path)
+        await asyncio.sleep(2)
+        return Response("{}", media_type="application/json")
+
+    model_server = Starlette(routes=[Route("/v1/chat/completions", slow_completions, methods=["POST"])])
+    with running_server(model_server) as model_url:
+        from common.llm import OpenAIBackend
+        from common.settings import PolicySettings
+        from services.app import create_app
+        from services.policy.role import Policy
+
+        settings = PolicySettings()
+        backend = OpenAIBackend(f"{model_url}/v1", "slow", timeout_s=0.3, max_retries=3)
+        with running_server(create_app("policy", Policy(backend, settings), settings)) as service_url:
+            answer = httpx.post(
+                f"{service_url}/v1/propose",
+                content=policy_request(admin_page).model_dump_json(),
+                headers={"Content-Type": "application/json"},
+                timeout=30,
+            )
+
+            async def go():
+                async with ServiceClient(service_url, timeout=30) as client:
+                    await client.call(PROPOSE, policy_request(admin_page))
+
+            with pytest.raises(ServiceTimeoutError) as caught:
+                run(go())
+    assert answer.status_code == 504
+    body = answer.json()
+    assert body["kind"] == "timeout"
+    assert "within 0.3 s" in body["detail"] and "WEBSYNTH_POLICY__LLM__TIMEOUT_S" in body["detail"]
+    assert not isinstance(caught.value, ServiceUnavailableError) and caught.value.status == 504
+    assert asked == ["/v1/chat/completions"] * 2  # one request per call: a timeout is not re-sent
+
+
+def test_healthz_is_ready_only_when_the_backend_answers_and_live_whenever_the_process_does():
+    """Issue 12: a policy service whose model server is down (or still loading) is live but not ready,
+    and says which server; the worker waits on readiness before a job."""
+    from common.llm import OpenAIBackend
+    from common.settings import PolicySettings
+    from services.app import create_app
+    from services.policy.role import Policy
+
+    with socket.socket() as closed:
+        closed.bind(("127.0.0.1", 0))
+        nowhere = f"http://127.0.0.1:{closed.getsockname()[1]}/v1"
+    loading = [True]
+
+    async def models(_: Request) -> Response:
+        if loading[0]:
+            return Response('{"detail": "loading"}', status_code=503, media_type="application/json")
+        return Response('{"data": [{"id": "m"}]}', media_type="application/json")
+
+    model_server = Starlette(routes=[Route("/v1/models", models)])
+    with running_server(model_server) as model_url:
+        for base, expect in ((nowhere, "does not answer"), (f"{model_url}/v1", "HTTP 503")):
+            app = create_app("policy", Policy(OpenAIBackend(base, "m"), PolicySettings()), PolicySettings())
+            loading[0] = True
+            with running_server(app) as url:
+                ready = httpx.get(f"{url}/healthz", timeout=10)
+                live = httpx.get(f"{url}/healthz/live", timeout=10)
+                assert live.json() == {"status": "ok", "role": "policy"}
+                loading[0] = False
+                again = httpx.get(f"{url}/healthz", timeout=10)
+            assert ready.status_code == 503 and ready.json()["kind"] == "not_ready"
+            assert base in ready.json()["detail"] and expect in ready.json()["detail"]
+            assert ready.headers["Retry-After"] == "5"
+            if base != nowhere:  # the model loaded: ready
+                assert again.status_code == 200 and again.json()["backend"] == "openai"

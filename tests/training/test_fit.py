@@ -131,8 +131,41 @@ def test_the_acted_on_element_is_never_cut_and_a_record_that_cannot_fit_is_none(
     needed = count(chat({**record, "history": empty_history, "observation": "\n".join(lines[: through + 1])}))
     fitted = fit(record, needed, count)
     assert fitted is not None and shown_pages(fitted)[1] == "\n".join(lines[: through + 1])
-    assert fit(record, needed - 1, count) is None
     assert fit(record, count(chat(record)) // 20, count) is None
+
+
+def test_then_the_lines_above_the_element_go_farthest_first_but_its_ancestors(record, count) -> None:
+    """The paper's local compression (3.4): the element, its ancestors and the page's title line stay."""
+    action = parse_action(record["reply"].rsplit("```", 2)[1])
+    empty_history = [HistoryStep(**{**h.model_dump(), "observation": ""}) for h in record["history"]]
+    lines = record["observation"].split("\n")
+    through = next(
+        i for i, line in enumerate(lines) if line.lstrip("\t").startswith(f"[{action.element_id}] ")
+    )
+    above = lines[: through + 1]
+
+    def depth(line: str) -> int:
+        return len(line) - len(line.lstrip("\t"))
+
+    ancestors, level = [], depth(above[-1])
+    for n in range(through - 1, 0, -1):
+        if above[n].strip() and depth(above[n]) < level:
+            ancestors.append(n)
+            level = depth(above[n])
+    minimal = [above[0], *(above[n] for n in sorted(ancestors)), above[-1]]
+    at_least = count(chat({**record, "history": empty_history, "observation": "\n".join(minimal)}))
+    needed = count(chat({**record, "history": empty_history, "observation": "\n".join(above)}))
+    assert at_least < needed - 20
+    fitted = fit(record, needed - 20, count)
+    assert fitted is not None and count(fitted) <= needed - 20
+    page = shown_pages(fitted)[1].split("\n")
+    assert set(minimal) <= set(page) and page[-1] == above[-1] and len(page) < len(above)
+    removable = [n for n in range(1, through) if n not in ancestors]
+    dropped = [n for n, line in enumerate(above) if line not in page]
+    assert dropped and dropped == removable[: len(dropped)]  # from the top down, never an ancestor
+    assert fit(record, at_least, count) is not None
+    assert fit(record, at_least - 1, count) is None
+    assert fitted[0] == chat(record)[0] and fitted[2] == chat(record)[2]
 
 
 def test_records_not_built_by_the_policy_builder_are_refused(record) -> None:

@@ -83,3 +83,15 @@ def get_job(job_id: JobId, service: ServiceDep) -> JobDetail:
 @router.post("/{job_id}/cancel", summary="Cancel a job (a running one stops after its current batch)")
 def cancel(job_id: JobId, service: ServiceDep) -> JobDetail:
     return service.cancel(job_id)
+
+
+@router.post(
+    "/{job_id}/retry",
+    summary="Re-queue a failed or stranded job (it resumes from its tree)",
+    description="A failed job, a queued job its broker message never reached within "
+    "`search.queued_grace_s`, or a running job whose worker sent no heartbeat for "
+    "`search.lease_timeout_s`. Any other job answers 409 with the reason; a broker that does not "
+    "take the new message answers 503.",
+)
+def retry(job_id: JobId, service: ServiceDep) -> JobDetail:
+    return service.retry(job_id)

@@ -2,18 +2,48 @@
 
 # No ``from __future__ import annotations``: FastAPI reads the endpoint annotations at runtime.
 
-from typing import Literal
+import functools
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+from typing import IO, Annotated, Literal
 
-from fastapi import APIRouter, Depends
+from fastapi import APIRouter, Depends, Query
 from fastapi.responses import StreamingResponse
 
+from common.prompts.fit import FitError, TokenCounter, load_token_counter
 from services.search.api.deps import ServiceDep, require_token
 from services.search.api.errors import ERRORS, JSONL
 from services.search.api.jobs import JobId
+from services.search.jobs import JobError
 from services.search.schemas import JobStatusName, StoredText, TrajectoryList, TreeView
+from services.search.trajectories import ExportStats
 
 router = APIRouter(prefix="/v1", tags=["results"], dependencies=[Depends(require_token)], responses=ERRORS)
 TrajectoryKindName = Literal["valuable", "rollback"]
+MIN_TOKENS = 16  # no policy record fits in fewer (the same floor as `websynth dataset --max-tokens`)
+SPOOL_BYTES = 8 * 2**20  # an export larger than this is spooled on disk, not in memory
+
+MaxTokens = Annotated[
+    int | None,
+    Query(ge=MIN_TOKENS, description="fit every record into this many tokens (needs tokenizer)"),
+]
+Tokenizer = Annotated[
+    str | None,
+    Query(
+        min_length=1,
+        max_length=1000,
+        description="a tokenizer folder on the API server to count tokens with (the base model you train)",
+    ),
+]
+Unfinished = Annotated[
+    bool, Query(description="also export trajectories that do not end in stop (left out by default)")
+]
+
+
+class InvalidExport(JobError):
+    status = 422
+    kind = "invalid_export"
 
 
 @router.get("/jobs/{job_id}/tree", summary="The job's search tree")
@@ -28,16 +58,88 @@ def trajectories(
     return service.trajectories(job_id, kind)
 
 
+@functools.lru_cache(maxsize=4)
+def _token_counter(path: str) -> TokenCounter:
+    """The counter for a tokenizer folder, loaded once per folder (a load takes a second or two)."""
+    try:
+        is_folder = Path(path).is_dir()
+    except (OSError, ValueError):  # a NUL byte, a name too long
+        is_folder = False
+    if not is_folder:
+        raise InvalidExport(f"tokenizer {path!r} is not a folder on the API server")
+    try:
+        return load_token_counter(path)
+    except ImportError as exc:
+        raise InvalidExport(f"the API server cannot load tokenizers ({exc.name} is not installed)") from None
+    except FitError as exc:
+        raise InvalidExport(str(exc)) from None
+
+
+def _counter(max_tokens: int | None, tokenizer: str | None) -> TokenCounter | None:
+    if max_tokens is not None and tokenizer is None:
+        raise InvalidExport("max_tokens needs tokenizer (the folder of the tokenizer to count tokens with)")
+    return _token_counter(tokenizer) if tokenizer is not None else None
+
+
+def _export_response(lines: Iterator[str], stats: ExportStats) -> StreamingResponse:
+    """The export, written out first (so the headers can say what it holds), then streamed.
+
+    ``X-Websynth-Records``, ``-Dropped`` (could not fit), ``-Unfinished`` (trajectories left out),
+    ``-Longest-Chars`` and, with a tokenizer, ``-Longest-Tokens``: what a trainer's ``max_length``
+    needs to be set right.
+    """
+    # closed by body() once sent (or here, when writing it fails)
+    spool: IO[bytes] = tempfile.SpooledTemporaryFile(max_size=SPOOL_BYTES)  # noqa: SIM115
+    try:
+        for line in lines:
+            spool.write(line.encode("utf-8"))
+    except BaseException:
+        spool.close()
+        raise
+    spool.seek(0)
+    headers = {
+        "X-Websynth-Records": str(stats.total),
+        "X-Websynth-Dropped": str(sum(stats.dropped.values())),
+        "X-Websynth-Unfinished": str(stats.unfinished),
+        "X-Websynth-Longest-Chars": str(stats.longest_chars),
+    }
+    if stats.longest_tokens is not None:
+        headers["X-Websynth-Longest-Tokens"] = str(stats.longest_tokens)
+
+    def body() -> Iterator[bytes]:
+        with spool:
+            while chunk := spool.read(2**16):
+                yield chunk
+
+    return StreamingResponse(body(), media_type=JSONL, headers=headers)
+
+
 @router.get(
     "/jobs/{job_id}/export.jsonl",
     response_class=StreamingResponse,
     summary="One job's trajectories as SFT JSON Lines",
 )
 def export_job(
-    job_id: JobId, service: ServiceDep, kind: TrajectoryKindName | None = None, min_value: float | None = None
+    job_id: JobId,
+    service: ServiceDep,
+    kind: TrajectoryKindName | None = None,
+    min_value: float | None = None,
+    unfinished: Unfinished = False,
+    max_tokens: MaxTokens = None,
+    tokenizer: Tokenizer = None,
 ) -> StreamingResponse:
-    lines = service.export_lines(job_id=job_id, kind=kind, min_value=min_value)
-    return StreamingResponse(lines, media_type=JSONL)
+    count = _counter(max_tokens, tokenizer)
+    stats = ExportStats()
+    lines = service.export_lines(
+        job_id=job_id,
+        kind=kind,
+        min_value=min_value,
+        unfinished=unfinished,
+        max_tokens=max_tokens,
+        count=count,
+        stats=stats,
+    )
+    return _export_response(lines, stats)
 
 
 @router.get(
@@ -49,6 +151,20 @@ def export_all(
     status: JobStatusName | None = None,
     task_id: StoredText | None = None,
     min_value: float | None = None,
+    unfinished: Unfinished = False,
+    max_tokens: MaxTokens = None,
+    tokenizer: Tokenizer = None,
 ) -> StreamingResponse:
-    lines = service.export_lines(kind=kind, status=status, task_id=task_id, min_value=min_value)
-    return StreamingResponse(lines, media_type=JSONL)
+    count = _counter(max_tokens, tokenizer)
+    stats = ExportStats()
+    lines = service.export_lines(
+        kind=kind,
+        status=status,
+        task_id=task_id,
+        min_value=min_value,
+        unfinished=unfinished,
+        max_tokens=max_tokens,
+        count=count,
+        stats=stats,
+    )
+    return _export_response(lines, stats)

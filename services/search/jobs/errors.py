@@ -30,3 +30,8 @@ class JobConflict(JobError):
 class QueueUnavailable(JobError):
     status = 503
     kind = "queue_unavailable"
+
+
+class InputTooLarge(JobError):
+    status = 413
+    kind = "too_large"

@@ -25,7 +25,7 @@ import logging
 from dataclasses import dataclass, field
 from typing import Any
 
-from sqlalchemy import bindparam, delete, insert, select, text, update
+from sqlalchemy import bindparam, case, delete, insert, select, text, update
 from sqlalchemy.orm import Session, sessionmaker
 
 from common.db import transaction
@@ -76,9 +76,7 @@ def attribute_calls(calls: list[CallRecord], new_nodes: list[TreeNode]) -> list[
     that was rerun with other candidates) stays the job's alone (None).
     """
     children = {(n.parent_id, n.action): n.id for n in new_nodes}
-    return [
-        c.node if c.node is None or c.action is None else children.get((c.node, c.action)) for c in calls
-    ]
+    return [c.node if c.node is None or c.action is None else children.get((c.node, c.action)) for c in calls]
 
 
 @dataclass
@@ -144,25 +142,59 @@ class JobLifecycle:
 
     # --- a worker's delivery ----------------------------------------------------------------------
 
-    def claim(self, job_id: str, worker_id: str, max_attempts: int) -> ClaimedJob | ClaimRefused:
-        """Take the job for this delivery: bump the lease, mark it running, plant the root node."""
+    def claim(
+        self,
+        job_id: str,
+        worker_id: str,
+        max_attempts: int,
+        *,
+        message_id: str | None = None,
+        infra_retry: bool = False,
+    ) -> ClaimedJob | ClaimRefused:
+        """Take the job for this delivery: bump the lease, mark it running, plant the root node.
+
+        ``message_id`` is the broker message's id: a job re-sent by the reconciler or a retry runs
+        only from its newest message, so an old copy that turns up later is refused. A delivery of
+        a job that was running (its worker died) counts towards poison only when the job stands at
+        the iteration the previous delivery started from: a job that got further is not killing its
+        worker, and ``infra_retry`` (the worker retrying after the database failed) never counts.
+        """
         with transaction(self.sessions) as session:
             job = session.get(Job, job_id, with_for_update=True)
             if job is None:
                 return ClaimRefused(None, f"no job {job_id}")
+            if message_id is not None and job.message_id is not None and message_id != job.message_id:
+                return ClaimRefused(
+                    job.status, f"stale message {message_id}: the job was re-sent as {job.message_id}"
+                )
             if JobStatus(job.status).finished:
                 return ClaimRefused(job.status, f"job already {job.status}")
             if job.cancel_requested:
                 _finish(job, JobStatus.CANCELLED, "cancelled")
                 return ClaimRefused(job.status, "cancel requested before the job started")
             job.attempts += 1
-            if job.attempts > max_attempts:
-                _finish(job, JobStatus.FAILED, "error")
-                job.error = (
-                    f"gave up after {max_attempts} deliveries: the job keeps killing its worker "
+            _lose_pending(job)  # an earlier delivery's calls that no commit took: spent, in no tree
+            died = job.status == JobStatus.RUNNING.value and not infra_retry
+            if died and job.claim_iteration == job.iterations:
+                job.stalled_deliveries += 1
+            else:
+                job.stalled_deliveries = 0
+            if job.stalled_deliveries >= max_attempts:
+                error = (
+                    f"poison: {job.stalled_deliveries} deliveries in a row died at iteration "
+                    f"{job.iterations}; the job keeps killing its worker "
                     f"(last error: {job.error or 'none recorded'})"
                 )
+                _finish(job, JobStatus.FAILED, "error")
+                job.error = error
+                add_history(job, "poison", error)
                 return ClaimRefused(job.status, job.error)
+            if died:
+                add_history(
+                    job, "redelivered", f"delivery {job.attempts} resumes at iteration {job.iterations}"
+                )
+            job.claim_iteration = job.iterations
+            job.heartbeat_at = utcnow()
             resumed = job.status == JobStatus.RUNNING.value
             job.status = JobStatus.RUNNING.value
             job.worker_id = worker_id
@@ -198,6 +230,7 @@ class JobLifecycle:
         report = write.report
         usage = report.usage
         failures = sum(1 for c in write.calls if c.outcome != CallOutcome.OK)
+        settled = _settled(write.calls)
         with transaction(self.sessions) as session:
             if session.get_bind().dialect.name == "postgresql":
                 session.execute(text("SET LOCAL synchronous_commit = off"))
@@ -216,7 +249,9 @@ class JobLifecycle:
                     cache_saved=Job.cache_saved + report.cache_saved,
                     model_calls=Job.model_calls + len(write.calls),
                     model_failures=Job.model_failures + failures,
+                    **settled,
                     updated_at=utcnow(),
+                    heartbeat_at=utcnow(),
                 )
                 .returning(Job.cancel_requested)
                 .execution_options(synchronize_session=False)
@@ -242,13 +277,21 @@ class JobLifecycle:
         trajectories: list[dict[str, Any]] | None = None,
         calls: list[CallRecord] | None = None,
         error: str | None = None,
+        notes: list[str] | None = None,
     ) -> None:
-        """End the job; its trajectories (replacing any earlier attempt's) land in the same transaction."""
+        """End the job; its trajectories (replacing any earlier attempt's) land in the same transaction,
+        with ``notes`` (what the job could not do, e.g. an extraction shortfall)."""
         calls = calls or []
         with transaction(self.sessions) as session:
             job = _fenced(session, job_id, lease)
+            for call in calls:  # recorded as pending when they returned (services.search.spend)
+                job.pending_prompt_tokens = max(job.pending_prompt_tokens - call.prompt_tokens, 0)
+                job.pending_completion_tokens = max(job.pending_completion_tokens - call.completion_tokens, 0)
+                job.pending_calls = max(job.pending_calls - 1, 0)
             _finish(job, status, stop_reason)
             job.error = error
+            if notes:
+                _add_notes(session, job_id, notes)
             if trajectories is not None:
                 session.execute(delete(Trajectory).where(Trajectory.job_id == job_id))
                 session.add_all(Trajectory(job_id=job_id, **t) for t in trajectories)
@@ -273,6 +316,34 @@ class JobLifecycle:
             _finish(job, JobStatus.FAILED, "error")
             job.error = error
 
+    def add_pending(self, job_id: str, calls: list[CallRecord]) -> None:
+        """Add calls that just returned to the job's pending spend (``services.search.spend``). Not
+        fenced by the lease: a delivery presumed dead that still calls models still spends."""
+        with transaction(self.sessions) as session:
+            session.execute(
+                update(Job)
+                .where(Job.id == job_id, Job.status == JobStatus.RUNNING.value)
+                .values(
+                    pending_prompt_tokens=Job.pending_prompt_tokens + sum(c.prompt_tokens for c in calls),
+                    pending_completion_tokens=Job.pending_completion_tokens
+                    + sum(c.completion_tokens for c in calls),
+                    pending_calls=Job.pending_calls + len(calls),
+                )
+                .execution_options(synchronize_session=False)
+            )
+
+    def heartbeat(self, job_id: str, lease: int) -> bool:
+        """The running delivery is alive (the reconciler re-queues a job whose heartbeat stops);
+        False when the lease is gone."""
+        with transaction(self.sessions) as session:
+            result = session.execute(
+                update(Job)
+                .where(Job.id == job_id, Job.attempts == lease, Job.status == JobStatus.RUNNING.value)
+                .values(heartbeat_at=utcnow())
+                .execution_options(synchronize_session=False)
+            )
+            return result.rowcount == 1
+
     # --- the API's writes -------------------------------------------------------------------------
 
     def cancel(self, job_id: str) -> str | None:
@@ -294,6 +365,13 @@ class JobLifecycle:
             for job in session.scalars(select(Job).where(Job.id.in_(job_ids))):
                 _finish(job, JobStatus.FAILED, None)
                 job.error = reason
+                add_history(job, "not_queued", reason)
+
+
+def add_history(job: Job, event: str, reason: str) -> None:
+    """Append one delivery event to the job's history (kept to the last 50)."""
+    entry = {"at": utcnow().isoformat(), "event": event, "reason": reason}
+    job.history = [*(job.history or []), entry][-50:]
 
 
 def _add_notes(session: Session, job_id: str, notes: list[str]) -> None:
@@ -302,7 +380,35 @@ def _add_notes(session: Session, job_id: str, notes: list[str]) -> None:
         job.notes = [*(job.notes or []), *(n for n in notes if n not in (job.notes or []))]
 
 
+def _settled(calls: list[CallRecord]) -> dict[str, Any]:
+    """The commit's update of the pending spend: its calls leave it (they are in the batch now)."""
+
+    def less(column: Any, amount: int) -> Any:
+        return case((column > amount, column - amount), else_=0)
+
+    return {
+        "pending_prompt_tokens": less(Job.pending_prompt_tokens, sum(c.prompt_tokens for c in calls)),
+        "pending_completion_tokens": less(
+            Job.pending_completion_tokens, sum(c.completion_tokens for c in calls)
+        ),
+        "pending_calls": less(Job.pending_calls, len(calls)),
+    }
+
+
+def _lose_pending(job: Job) -> None:
+    """Move the pending spend to the lost spend, saying so in the job's history."""
+    if not job.pending_calls and not (job.pending_prompt_tokens or job.pending_completion_tokens):
+        return
+    tokens = job.pending_prompt_tokens + job.pending_completion_tokens
+    job.lost_prompt_tokens += job.pending_prompt_tokens
+    job.lost_completion_tokens += job.pending_completion_tokens
+    job.lost_calls += job.pending_calls
+    add_history(job, "lost_spend", f"{job.pending_calls} model calls ({tokens} tokens) in no committed batch")
+    job.pending_prompt_tokens = job.pending_completion_tokens = job.pending_calls = 0
+
+
 def _finish(job: Job, status: JobStatus, stop_reason: str | None) -> None:
+    _lose_pending(job)
     job.status = status.value
     job.stop_reason = stop_reason
     job.finished_at = utcnow()

@@ -6,6 +6,7 @@ of its own. An unknown job id is ``JobNotFound`` (a 404), never an empty answer.
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable, Iterator
 from contextlib import ExitStack, contextmanager
 from itertools import groupby
@@ -15,11 +16,13 @@ from sqlalchemy import Connection, Engine, Select, case, func, select
 from sqlalchemy.exc import DBAPIError
 from sqlalchemy.orm import Session, sessionmaker
 
+from common.prompts.fit import TokenCounter
 from services.search.jobs.errors import JobNotFound
 from services.search.jobs.tables import CallOutcome, Job, ModelCall, Node, Trajectory, tree_node
 from services.search.mcts import Tree
 from services.search.schemas import (
     Cost,
+    DeliveryEvent,
     JobDetail,
     JobPage,
     JobSummary,
@@ -30,7 +33,11 @@ from services.search.schemas import (
     TreeNode,
     TreeView,
 )
-from services.search.trajectories.export import jsonl_line, sft_records
+from services.search.trajectories.export import ExportStats, fit_records, jsonl_line, sft_records
+
+log = logging.getLogger(__name__)
+# the kind of the last line of an export the database cut short (the client must not keep the file)
+EXPORT_CUT = "export_cut"
 
 _TRAJECTORY_COLUMNS = ("ordinal", "kind", "node_path", "value", "messages")
 
@@ -71,9 +78,12 @@ class JobQueries:
             worker_id=job.worker_id,
             started_at=job.started_at,
             updated_at=job.updated_at,
-            progress=Progress.model_validate(job),
+            progress=Progress.model_validate(job).timed(job.finished_at),
             cost=cost,
             notes=job.notes or [],
+            requeues=job.requeues,
+            heartbeat_at=job.heartbeat_at,
+            history=[DeliveryEvent(**e) for e in job.history or []],
         )
 
     def tree(self, job_id: str) -> TreeView:
@@ -136,12 +146,19 @@ class JobQueries:
         status: str | None = None,
         task_id: str | None = None,
         min_value: float | None = None,
+        unfinished: bool = False,
+        max_tokens: int | None = None,
+        count: TokenCounter | None = None,
+        stats: ExportStats | None = None,
     ) -> Iterator[str]:
-        """SFT records as JSON Lines: one per distinct trajectory step of a job (``sft_records``).
+        """SFT records as JSON Lines: one per distinct trajectory step of a job (``sft_records``),
+        fitted into ``max_tokens`` under ``count`` (``fit_records``); trajectories that do not end
+        in ``stop`` are left out (and counted in ``stats.unfinished``) unless ``unfinished``.
 
         Checks the job first (so an unknown id is a 404, not an empty stream), then streams rows in
         chunks so an export of a whole cluster's output never sits in memory at once.
         """
+        stats = stats if stats is not None else ExportStats()
         if job_id is not None:
             with self.sessions() as session:
                 _job(session, job_id)
@@ -156,14 +173,39 @@ class JobQueries:
             query = query.where(Job.task_id == task_id)
         if min_value is not None:
             query = query.where(Trajectory.value >= min_value)
+        if not unfinished:
+            left_out = query.where(Trajectory.finished.is_(False))
+            query = query.where(Trajectory.finished.is_(True))
         query = query.order_by(Job.created_at, Job.id, Trajectory.ordinal).execution_options(yield_per=100)
 
-        def stream() -> Iterator[str]:
+        def records() -> Iterator[dict[str, Any]]:
             with self.sessions() as session:
+                if not unfinished:
+                    stats.unfinished = (
+                        session.scalar(select(func.count()).select_from(left_out.subquery())) or 0
+                    )
                 for (job, task), rows in groupby(session.execute(query), lambda r: (r[0].job_id, r[1])):
                     stored = ({c: getattr(row, c) for c in _TRAJECTORY_COLUMNS} for row, _ in rows)
-                    for record in sft_records(stored, job_id=job, task_id=task):
-                        yield jsonl_line(record)
+                    yield from sft_records(stored, job_id=job, task_id=task)
+
+        def stream() -> Iterator[str]:
+            """The fitted records; a database that fails mid-stream (the 200 is sent already) ends
+            it with one ``{"error", "kind": "export_cut"}`` line, so the client knows the file is short."""
+            sent = 0
+            try:
+                for record in fit_records(records(), stats, max_tokens=max_tokens, count=count):
+                    yield jsonl_line(record)
+                    sent += 1
+            except DBAPIError as exc:
+                log.error("export cut short after %d records", sent, exc_info=True)
+                reason = str(exc.orig or exc).strip().splitlines()[0][:300]
+                yield jsonl_line(
+                    {
+                        "error": f"export cut short after {sent} records: the database failed "
+                        f"({type(exc.orig or exc).__name__}: {reason})",
+                        "kind": EXPORT_CUT,
+                    }
+                )
 
         return stream()
 

@@ -7,6 +7,7 @@ cancel rule. The API only maps HTTP to these methods and ``JobError`` to status 
 
 from __future__ import annotations
 
+import uuid
 from collections.abc import Callable
 from typing import Any
 
@@ -14,15 +15,23 @@ from kombu.utils.url import maybe_sanitize_url
 from sqlalchemy.orm import Session, sessionmaker
 
 from common.db import transaction
+from common.db.base import utcnow
 from common.job_spec import SearchOptions, resolve
 from common.observation import parse_observation
 from common.settings import Settings
-from services.search.jobs.errors import InvalidJob, JobConflict, JobNotFound, QueueUnavailable
+from services.search.jobs.errors import (
+    InputTooLarge,
+    InvalidJob,
+    JobConflict,
+    JobNotFound,
+    QueueUnavailable,
+)
 from services.search.jobs.lifecycle import JobLifecycle
 from services.search.jobs.queries import JobQueries
+from services.search.jobs.reconciler import Reconciler
 from services.search.jobs.tables import Job
 from services.search.schemas import BulkResult, JobCreate, JobDetail, JobSummary, RejectedConfig
-from services.search.tasks_io import TaskFileError, config_jobs, parse_task_file
+from services.search.tasks_io import TaskFileError, config_jobs, parse_task_file, start_url_problem
 
 
 def start_page_problem(text: str) -> str | None:
@@ -36,20 +45,30 @@ def start_page_problem(text: str) -> str | None:
     return None
 
 
-Enqueue = Callable[[str], None]
+# (job_id, message_id): hands a stored job to the workers; raises when the broker did not confirm it
+Enqueue = Callable[[str, str], None]
 
 
 class JobService(JobQueries):
-    """Jobs over one database; ``enqueue(job_id)`` hands a stored job to the workers."""
+    """Jobs over one database; ``enqueue(job_id, message_id)`` hands a stored job to the workers,
+    ``ready_messages()`` counts the messages waiting in the broker (the reconciler's evidence)."""
 
-    def __init__(self, sessions: sessionmaker[Session], settings: Settings, enqueue: Enqueue) -> None:
+    def __init__(
+        self,
+        sessions: sessionmaker[Session],
+        settings: Settings,
+        enqueue: Enqueue,
+        ready_messages: Callable[[], int] = lambda: 0,
+    ) -> None:
         super().__init__(sessions)
         self.settings = settings
         self.enqueue = enqueue
         self.lifecycle = JobLifecycle(sessions)
+        self.reconciler = Reconciler(sessions, settings, enqueue, ready_messages)
 
     def submit(self, request: JobCreate, task_config: dict[str, Any] | None = None) -> JobSummary:
-        problem = start_page_problem(request.observation)
+        self._check_page_size(request.observation)
+        problem = start_url_problem(request.start_url) or start_page_problem(request.observation)
         if problem:
             raise InvalidJob(problem)
         return self._create([(request, task_config)])[0]
@@ -61,10 +80,18 @@ class JobService(JobQueries):
         except TaskFileError as exc:
             raise InvalidJob(str(exc)) from exc
         jobs, rejections = config_jobs(configs, options)
+        limit = self.settings.search.max_bulk_jobs
+        if len(jobs) > limit:
+            raise InputTooLarge(
+                f"the file makes {len(jobs)} jobs, over the limit of {limit} per bulk submit "
+                "(WEBSYNTH_SEARCH__MAX_BULK_JOBS): split it into smaller files"
+            )
         rejected = [RejectedConfig(index=r.index, task_id=r.task_id, reason=r.reason) for r in rejections]
         accepted_input = []
         for job in jobs:
-            problem = start_page_problem(job.request.observation)
+            problem = self._page_size_problem(job.request.observation) or start_page_problem(
+                job.request.observation
+            )
             if problem:
                 rejected.append(RejectedConfig(index=job.index, task_id=job.request.task_id, reason=problem))
             else:
@@ -73,6 +100,19 @@ class JobService(JobQueries):
         accepted = self._create(accepted_input) if accepted_input else []
         return BulkResult(accepted=accepted, rejected=rejected)
 
+    def _page_size_problem(self, page: str) -> str | None:
+        size, limit = len(page.encode()), self.settings.search.max_start_page_bytes
+        if size <= limit:
+            return None
+        return (
+            f"the start page is {size} bytes, over the limit of {limit} bytes "
+            "(WEBSYNTH_SEARCH__MAX_START_PAGE_BYTES)"
+        )
+
+    def _check_page_size(self, page: str) -> None:
+        if problem := self._page_size_problem(page):
+            raise InputTooLarge(problem)
+
     def cancel(self, job_id: str) -> JobDetail:
         """A queued job is cancelled at once; a running one stops after its current batch."""
         before = self.lifecycle.cancel(job_id)
@@ -80,6 +120,11 @@ class JobService(JobQueries):
             raise JobNotFound(f"no job with id {job_id!r}")
         if before in ("succeeded", "failed", "cancelled"):
             raise JobConflict(f"job {job_id} has already finished ({before})")
+        return self.get(job_id)
+
+    def retry(self, job_id: str) -> JobDetail:
+        """Re-send a failed or stranded job (see ``jobs.reconciler``); it resumes from its tree."""
+        self.reconciler.retry(job_id)
         return self.get(job_id)
 
     def _create(self, requests: list[tuple[JobCreate, dict[str, Any] | None]]) -> list[JobSummary]:
@@ -94,13 +139,15 @@ class JobService(JobQueries):
                     task_id=req.task_id,
                     task_config=config,
                     settings=resolve(defaults, req).model_dump(),
+                    message_id=str(uuid.uuid4()),
+                    dispatched_at=utcnow(),
                 )
                 for req, config in requests
             ]
             session.add_all(rows)
         for i, row in enumerate(rows):
             try:
-                self.enqueue(row.id)
+                self.enqueue(row.id, row.message_id)
             except Exception as exc:
                 # The broker is gone: this job and every one not yet sent are failed, not left queued.
                 unsent = [r.id for r in rows[i:]]

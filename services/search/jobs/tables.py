@@ -23,6 +23,7 @@ from sqlalchemy import (
     String,
     Text,
     UniqueConstraint,
+    true,
 )
 from sqlalchemy.orm import Mapped, mapped_column, relationship
 
@@ -71,6 +72,18 @@ class Job(Base):
     error: Mapped[str | None] = mapped_column(Text)
     attempts: Mapped[int] = mapped_column(Integer, default=0)
     worker_id: Mapped[str | None] = mapped_column(String(255))
+    # delivery bookkeeping (services.search.jobs.reconciler): the id of the one broker message that
+    # may run the job (older copies are refused), when the broker confirmed it, the running
+    # delivery's last heartbeat, re-sends by the reconciler, and the poison count: deliveries in a
+    # row that started at ``claim_iteration`` (the iteration the job stood at when last claimed)
+    message_id: Mapped[str | None] = mapped_column(String(64))
+    dispatched_at: Mapped[datetime | None]
+    heartbeat_at: Mapped[datetime | None]
+    requeues: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
+    stalled_deliveries: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
+    claim_iteration: Mapped[int | None] = mapped_column(Integer)
+    # what happened to the job's delivery, oldest first: {"at", "event", "reason"}
+    history: Mapped[list[Any] | None]
     # progress and cost
     iterations: Mapped[int] = mapped_column(Integer, default=0)
     node_count: Mapped[int] = mapped_column(Integer, default=0)
@@ -83,10 +96,21 @@ class Job(Base):
     cache_saved: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
     model_calls: Mapped[int] = mapped_column(Integer, default=0)
     model_failures: Mapped[int] = mapped_column(Integer, default=0)
+    # spend recorded as each call returned, not yet in a committed batch (this delivery's batch in flight)
+    pending_prompt_tokens: Mapped[int] = mapped_column(BigInteger, default=0, server_default="0")
+    pending_completion_tokens: Mapped[int] = mapped_column(BigInteger, default=0, server_default="0")
+    pending_calls: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
+    # spend of batches a delivery never committed (killed, failed, lease lost): paid for, in no tree;
+    # kept apart from prompt_tokens/completion_tokens so a resumed job's budget is a same-seed run's
+    lost_prompt_tokens: Mapped[int] = mapped_column(BigInteger, default=0, server_default="0")
+    lost_completion_tokens: Mapped[int] = mapped_column(BigInteger, default=0, server_default="0")
+    lost_calls: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
     search_time_s: Mapped[float] = mapped_column(Float, default=0.0)
     trajectory_count: Mapped[int] = mapped_column(Integer, default=0)
     # what the job's search had to work around (a world model that could not continue a reply)
     notes: Mapped[list[Any] | None]
+    # what a running job is doing now (services.search.phases): phase, detail, since, last call
+    phase: Mapped[dict[str, Any] | None]
     # timestamps
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
     started_at: Mapped[datetime | None]
@@ -100,6 +124,19 @@ class Job(Base):
     @property
     def total_tokens(self) -> int:
         return self.prompt_tokens + self.completion_tokens
+
+    @property
+    def lost_tokens(self) -> int:
+        return self.lost_prompt_tokens + self.lost_completion_tokens
+
+    @property
+    def pending_tokens(self) -> int:
+        return self.pending_prompt_tokens + self.pending_completion_tokens
+
+    @property
+    def spent_tokens(self) -> int:
+        """Every token the job's model calls cost: committed, lost to a kill, and in flight now."""
+        return self.total_tokens + self.lost_tokens + self.pending_tokens
 
 
 class Node(Base):
@@ -163,6 +200,8 @@ class Trajectory(Base):
     node_path: Mapped[list[Any]]
     messages: Mapped[list[Any]]
     value: Mapped[float] = mapped_column(Float, default=0.0)
+    # ends in stop (its own or the policy's closing step); the export leaves the others out by default
+    finished: Mapped[bool] = mapped_column(Boolean, default=True, server_default=true())
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
 
 
@@ -186,7 +225,7 @@ class ModelCall(Base):
     job_id: Mapped[str] = mapped_column(String(36), ForeignKey("jobs.id", ondelete="CASCADE"))
     iteration: Mapped[int | None] = mapped_column(Integer)
     # the node the call concerns (policy: the expanded node; world model, reward: the child);
-    # null for extraction's reflections
+    # null for extraction's calls (reflections, closing-step proposals, compare judgements)
     node_index: Mapped[int | None] = mapped_column(Integer)
     role: Mapped[str] = mapped_column(String(32))
     prompt_tokens: Mapped[int] = mapped_column(Integer, default=0)

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import asyncio
 import math
-from collections.abc import Awaitable, Iterable
+from collections.abc import Awaitable, Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -81,14 +81,27 @@ class _Plan:
 
 
 async def expand(
-    tree: Tree, picks: list[Pick], config: MCTSConfig, models: Models, cache: PageCache | None
+    tree: Tree,
+    picks: list[Pick],
+    config: MCTSConfig,
+    models: Models,
+    cache: PageCache | None,
+    on_phase: Callable[[str, str], None] | None = None,
 ) -> list[Expansion]:
-    """The batch's expansions, in pick order; the tree is not changed."""
+    """The batch's expansions, in pick order; the tree is not changed. ``on_phase(name, detail)``
+    hears each stage as it starts (``proposing``, ``predicting``, ``scoring``)."""
+    phase = on_phase or (lambda name, detail: None)
     plans = [_Plan(p, node_state(tree, p.node, p.seed, config.k)) for p in picks]
+    phase("proposing", _count(len(plans), "leaf", "leaves") + _depths(plans))
     await _all(_propose(models, plan) for plan in plans)
     live = [plan for plan in plans if plan.candidates]
+    if live:
+        phase("predicting", _count(sum(len(p.candidates) for p in live), "page", "pages"))
     await _all(predict_pages(models, cache, plan) for plan in live)
     await through_cache(cache, live)  # in pick order: the first page for a URL wins, whatever the timing
+    pages = sum(isinstance(pred, Prediction) for plan in live for pred in plan.predictions)
+    if pages:
+        phase("scoring", _count(pages, "child", "children"))
     await _all(_score(models, tree.objective, plan) for plan in live)
     for plan in live:
         _children(plan, config)
@@ -256,6 +269,15 @@ def _terminal_reason(value: float, action: str, depth: int, config: MCTSConfig) 
 
 def _is_stop(action: str) -> bool:
     return parse_action(action).is_stop
+
+
+def _count(n: int, one: str, many: str) -> str:
+    return f"{n} {one if n == 1 else many}"
+
+
+def _depths(plans: list[_Plan]) -> str:
+    depths = sorted({plan.pick.node.depth for plan in plans})
+    return f" at depth {', '.join(map(str, depths))}"
 
 
 def _usage_of(exc: BaseException) -> Usage:

@@ -6,10 +6,11 @@ an adapter can send a single batch request per role per expansion.
 
 The failure contract has two levels:
 
-- **The service is not there** (``ModelOutage``: a refused connection, a 503, a timeout after the
-  client's own retries) or **refuses the worker** (``ModelRefused``: a wrong token). Nothing was
-  learned about the node; every method raises these, and the search raises them on, leaving the
-  tree as it was before the batch (it applies a batch only after all its model calls returned).
+- **The service is not there** (``ModelOutage``: a refused connection, a 503; ``ModelTimeout``,
+  an outage not worth rerunning: no answer within the call's time limit) or **refuses the
+  worker** (``ModelRefused``: a wrong token). Nothing was learned about the node; every method
+  raises these, and the search raises them on, leaving the tree as it was before the batch (it
+  applies a batch only after all its model calls returned).
 - **The model failed on one item** (a page it could not predict, a score it would not give, a
   policy error): a value. ``predict`` and ``score`` return the item's exception in its slot; a
   proposer that raises anything else marks its node "policy failed". The search records these on
@@ -33,6 +34,19 @@ class ModelOutage(Exception):
         super().__init__(f"the {role.replace('_', ' ')} service was unavailable: {detail}")
         self.role = role
         self.detail = detail
+
+
+class ModelTimeout(ModelOutage):
+    """A model call got no answer within its time limit (``limit_s`` when the caller's own).
+
+    Like an outage it leaves the batch unapplied; unlike one it is not worth rerunning (the same
+    call would take as long again), so the runner fails the job naming the role and the limit.
+    """
+
+    def __init__(self, role: str, detail: str, limit_s: float | None = None) -> None:
+        super().__init__(role, detail)
+        self.args = (f"the {role.replace('_', ' ')} service timed out: {detail}",)
+        self.limit_s = limit_s
 
 
 class ModelRefused(Exception):

@@ -7,7 +7,8 @@ generators (``services.seeds``), so for a given seed and W a job rebuilt from th
 replays exactly, and W = 1 is the classic one-leaf-per-iteration search.
 
 ``search`` is the only loop. The worker drives it through ``on_batch`` (it commits each batch
-there) and adds nothing else; tests drive it the same way.
+there) and ``on_phase`` (it shows the job's phase: ``proposing``, ``predicting``, ``scoring``,
+``committing``, each with what it is about) and adds nothing else; tests drive it the same way.
 """
 
 from __future__ import annotations
@@ -52,6 +53,11 @@ class SearchResult:
 
 
 OnBatch = Callable[[BatchReport], Awaitable[bool]]
+OnPhase = Callable[[str, str], None]  # (phase, what it is about), e.g. ("predicting", "3 pages")
+
+
+def _no_phase(name: str, detail: str) -> None:
+    return None
 
 
 async def search(
@@ -65,6 +71,7 @@ async def search(
     tree: Tree | None = None,
     progress: SearchProgress | None = None,
     on_batch: OnBatch | None = None,
+    on_phase: OnPhase | None = None,
 ) -> SearchResult:
     """Search the task until a stop reason, from a new tree or from ``tree`` (a resumed one of the
     task) with its ``progress`` so far.
@@ -74,6 +81,7 @@ async def search(
     """
     tree = tree or Tree.new(objective, root_page, root_url)
     progress = progress or SearchProgress(nodes=len(tree))
+    phase = on_phase or _no_phase
     base, started = progress.elapsed_s, time.monotonic()
     reports: list[BatchReport] = []
     while True:
@@ -81,13 +89,14 @@ async def search(
         if (stop := check_budget(progress, config)) is not None:
             break
         width = min(config.parallel, config.iterations - progress.iterations)
-        report = await run_batch(tree, config, models, cache, progress.iterations, width)
+        report = await run_batch(tree, config, models, cache, progress.iterations, width, phase)
         if not report.selected:
             stop = report.stop or StopReason.EXHAUSTED
             break
         record(progress, report, tree)
         progress.elapsed_s = base + time.monotonic() - started  # what a commit of the batch stores
         reports.append(report)
+        phase("committing", f"iterations {report.iteration + 1}-{progress.iterations}")
         if on_batch is not None and not await on_batch(report):
             stop = StopReason.CANCELLED
             break
@@ -95,13 +104,19 @@ async def search(
 
 
 async def run_batch(
-    tree: Tree, config: MCTSConfig, models: Models, cache: PageCache | None, iteration: int, width: int
+    tree: Tree,
+    config: MCTSConfig,
+    models: Models,
+    cache: PageCache | None,
+    iteration: int,
+    width: int,
+    on_phase: OnPhase = _no_phase,
 ) -> BatchReport:
     """One batch of up to ``width`` leaves, starting at the job's selection ``iteration``."""
     picks = select_batch(tree, config, iteration, width)
     if not picks:
         return BatchReport(iteration=iteration, selected=[], stop=exhausted_reason(tree))
-    expansions = await expand(tree, picks, config, models, cache)
+    expansions = await expand(tree, picks, config, models, cache, on_phase)
     report = BatchReport(iteration=iteration, selected=[p.node.id for p in picks])
     updated: dict[int, Node] = {}
     for expansion in expansions:

@@ -3,8 +3,8 @@
 The paper asks GPT-4 which nodes repeat one another. The default here needs no network: two
 actions are redundant when their canonical strings are equal, or when both type into the same
 field (or both stop) with texts that differ only trivially and, for ``type``, led to nearly the
-same predicted page. A deployment that wants the paper's semantic judgement plugs in a comparer
-backed by an LLM (``async redundant(a, b) -> bool``).
+same predicted page. The paper's semantic judgement is ``JudgeComparer`` (the job spec's
+``comparer: judge``): the reward judge's ``compare`` verb, asked once per distinct pair.
 """
 
 from __future__ import annotations
@@ -12,10 +12,12 @@ from __future__ import annotations
 import difflib
 import re
 import unicodedata
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
 from common.actions import ActionParseError, ActionType, parse_action
+from common.schemas import ComparedAction, CompareRequest, CompareResponse, Usage
 
 _ELEMENT_ID = re.compile(r"\[\d+\]\s*")
 _PUNCT = re.compile(r"[^\w\s]")
@@ -29,6 +31,8 @@ class ActionView:
     action: str
     observation: str = ""
     url: str = ""
+    page: str = ""  # the page the action was taken on (siblings share it)
+    page_url: str = ""
 
 
 @runtime_checkable
@@ -90,3 +94,53 @@ class TextSimilarityComparer:
                 and page_similarity(a.observation, b.observation) >= self.page_threshold
             )
         return False
+
+
+class JudgeComparer:
+    """The paper's comparer: a judge model (the reward service's ``compare`` verb) decides.
+
+    ``ask`` sends one ``CompareRequest`` (``services.search.adapters.ServiceComparer`` logs it as a
+    model call). Pruning compares a pair again after every merge, so answers are kept per pair
+    (in either order). A failed call keeps both nodes (a merge needs a yes) and is counted in
+    ``errors``; ``calls`` and ``usage`` say what the judging cost.
+    """
+
+    def __init__(
+        self,
+        ask: Callable[[CompareRequest], Awaitable[CompareResponse]],
+        objective: str,
+        seed: int | None = None,
+    ) -> None:
+        self._ask = ask
+        self.objective = objective
+        self.seed = seed
+        self._answers: dict[tuple[ActionView, ActionView], bool] = {}
+        self.calls = 0
+        self.usage = Usage()
+        self.errors: list[str] = []
+
+    async def redundant(self, a: ActionView, b: ActionView) -> bool:
+        if a.action.strip() == b.action.strip():
+            return True
+        known = self._answers.get((a, b), self._answers.get((b, a)))
+        if known is not None:
+            return known
+        request = CompareRequest(
+            objective=self.objective,
+            page=a.page or b.page,
+            url=a.page_url or b.page_url,
+            a=ComparedAction(action=a.action, observation=a.observation, url=a.url),
+            b=ComparedAction(action=b.action, observation=b.observation, url=b.url),
+            seed=self.seed,
+        )
+        self.calls += 1
+        try:
+            answer = await self._ask(request)
+        except Exception as exc:
+            self.errors.append(f"compare {a.action!r} with {b.action!r} failed: {type(exc).__name__}: {exc}")
+            self.usage = self.usage + (getattr(exc, "usage", None) or Usage())
+            self._answers[(a, b)] = False
+            return False
+        self.usage = self.usage + answer.usage
+        self._answers[(a, b)] = answer.redundant
+        return answer.redundant

@@ -4,6 +4,15 @@ Valuable: a DFS finds the nodes whose value reaches ``trajectory_threshold`` and
 such node below them (the deepest valuable point of each branch); each is traced back to the
 root, and every step of that path is one training sample.
 
+A valuable trajectory is *finished* when its last step is a ``stop``: a policy trained on paths
+that walk to the answer page and end there learns never to give the answer. Where the target's
+own action is not a ``stop`` (the search reached the answer page but did not expand it, or the
+target is a goal leaf, which the search does not expand), the policy is asked once on the
+target's page (``closing_step``: one ``propose`` call with the job's k) and the first ``stop``
+candidate with an answer (not "N/A") becomes the trajectory's closing step (a sample like any
+other). Without one (no proposer, the knob off, no such ``stop`` among the candidates, a failed
+call) the trajectory is kept but marked unfinished, and the export leaves it out unless asked.
+
 Rollback: for each step C of a valuable path, with parent P, every *failed* sibling S of C gives
 the trajectory root..P -> S -> (reflection, ``go_back``) -> P -> C -> ... -> target. Its training
 samples start at S: the go_back turn (written from an LLM reflection), then the valuable steps
@@ -35,10 +44,11 @@ from common.actions import ActionParseError, ActionType, parse_action
 from common.cache import normalise_url
 from common.job_spec import JobSpec
 from common.schemas import HistoryStep, ReflectionRequest, ReflectionResponse, Usage
+from services.search.mcts.interfaces import NodeState, Proposer
 from services.search.mcts.tree import Node, TerminalReason, Tree
 from services.search.trajectories.compare import Comparer
 from services.search.trajectories.prune import PruneResult, prune
-from services.seeds import reflection_seed
+from services.seeds import closing_seed, reflection_seed
 
 GO_BACK = ActionType.GO_BACK.value
 # Actions after which the browser's history back does not return to the page they were taken on.
@@ -69,12 +79,21 @@ class ExtractionConfig:
 
     trajectory_threshold: float
     failure_threshold: float  # a scored sibling below this is a failure
-    concurrency: int  # reflections in flight at once
-    seed: int  # see services.seeds.reflection_seed
+    concurrency: int  # reflections (and closing-step calls) in flight at once
+    seed: int  # see services.seeds.reflection_seed and closing_seed
+    closing_step: bool = True  # ask the policy for a closing stop (see the module docstring)
+    k: int = 3  # candidates asked for in that call
 
     @classmethod
     def of(cls, spec: JobSpec) -> ExtractionConfig:
-        return cls(spec.trajectory_threshold, spec.failure_threshold, spec.reflection_concurrency, spec.seed)
+        return cls(
+            spec.trajectory_threshold,
+            spec.failure_threshold,
+            spec.reflection_concurrency,
+            spec.seed,
+            closing_step=spec.closing_step,
+            k=spec.k,
+        )
 
 
 @dataclass
@@ -97,6 +116,12 @@ class Trajectory:
     value: float  # the target's value
     failed_node: int | None = None
     reflection: str | None = None
+    closing: TrajectoryStep | None = None  # the policy's closing stop on the target's page, if asked
+
+    @property
+    def finished(self) -> bool:
+        """Whether the trajectory ends in ``stop`` (its own or a closing step's)."""
+        return bool(self.steps) and is_stop(self.steps[-1].action)
 
 
 @dataclass
@@ -106,10 +131,38 @@ class ExtractionResult:
     rollback: list[Trajectory]
     errors: list[str] = field(default_factory=list)
     usage: Usage = field(default_factory=Usage)
+    closed: int = 0  # valuable trajectories that got a closing step
+
+    @property
+    def merges(self) -> int:
+        """Nodes pruning merged into another (see ``prune``)."""
+        return len(self.pruned.merged)
+
+    @property
+    def unfinished(self) -> int:
+        return sum(1 for t in self.trajectories if not t.finished)
 
     @property
     def trajectories(self) -> list[Trajectory]:
         return [*self.valuable, *self.rollback]
+
+
+def is_stop(action: str) -> bool:
+    try:
+        return parse_action(action).type is ActionType.STOP
+    except ActionParseError:
+        return False
+
+
+def is_answer(action: str) -> bool:
+    """A ``stop`` that gives an answer: "N/A" says the task is impossible, which a closing step on a
+    page the judge scored as (nearly) complete must not teach; the search's own ``stop [N/A]``
+    nodes are scored like any other and end trajectories by their value."""
+    try:
+        parsed = parse_action(action)
+    except ActionParseError:
+        return False
+    return parsed.type is ActionType.STOP and (parsed.text or "").strip().upper() != "N/A"
 
 
 def _step(parent: Node, child: Node, history: list[HistoryStep]) -> TrajectoryStep:
@@ -252,8 +305,74 @@ def rollback_trajectory(tree: Tree, failed: Node, traj: Trajectory, i: int, refl
     for j in range(i, len(path)):
         since_parent = tree.history(path[j - 1].id)[len(before) :]
         steps.append(_step(path[j - 1], path[j], [*detour, *since_parent]))
+    if traj.closing is not None:
+        target = path[-1]
+        since_parent = tree.history(target.id)[len(before) :]
+        closing = traj.closing
+        steps.append(
+            TrajectoryStep(
+                target.id,
+                target.observation,
+                target.url,
+                [*detour, *since_parent],
+                closing.reasoning,
+                closing.action,
+            )
+        )
     node_path = [*traj.node_path[:i], failed.id, parent.id, *traj.node_path[i:]]
-    return Trajectory("rollback", node_path, steps, traj.value, failed_node=failed.id, reflection=reflection)
+    return Trajectory(
+        "rollback",
+        node_path,
+        steps,
+        traj.value,
+        failed_node=failed.id,
+        reflection=reflection,
+        closing=traj.closing,
+    )
+
+
+async def close_trajectories(
+    tree: Tree, valuable: list[Trajectory], proposer: Proposer, config: ExtractionConfig
+) -> tuple[int, list[str], Usage]:
+    """Give each unfinished valuable trajectory its closing ``stop`` where the policy offers one
+    (one ``propose`` call on the target's page); returns (closed, errors, usage)."""
+    gate = asyncio.Semaphore(max(1, config.concurrency))
+    errors: list[str] = []
+    usage = Usage()
+
+    async def close(traj: Trajectory) -> bool:
+        nonlocal usage
+        target = tree[traj.node_path[-1]]
+        history = tree.history(target.id)
+        state = NodeState(
+            objective=tree.objective,
+            observation=target.observation,
+            url=target.url,
+            history=history,
+            k=config.k,
+            seed=closing_seed(config.seed, target.id),
+            node_id=target.id,
+        )
+        async with gate:
+            try:
+                proposal = await proposer.propose(state)
+            except Exception as exc:
+                errors.append(f"closing step for node {target.id} failed: {type(exc).__name__}: {exc}")
+                usage = usage + (getattr(exc, "usage", None) or Usage())
+                return False
+        usage = usage + proposal.usage
+        stop = next((c for c in proposal.candidates if is_answer(c.action)), None)
+        if stop is None:
+            return False
+        traj.closing = TrajectoryStep(
+            target.id, target.observation, target.url, history, stop.reasoning, stop.action
+        )
+        traj.steps.append(traj.closing)
+        return True
+
+    open_ones = [t for t in valuable if not t.finished and tree[t.node_path[-1]].observation]
+    closed = await asyncio.gather(*(close(t) for t in open_ones))
+    return sum(closed), errors, usage
 
 
 async def rollback_trajectories(
@@ -293,15 +412,21 @@ async def extract(
     config: ExtractionConfig | None = None,
     reflector: Reflector | None = None,
     comparer: Comparer | None = None,
+    proposer: Proposer | None = None,
 ) -> ExtractionResult:
-    """Prune, then valuable trajectories, then (with a reflector) rollback trajectories."""
+    """Prune, then valuable trajectories (closed by ``proposer`` where they do not end in
+    ``stop``), then (with a reflector) rollback trajectories."""
     config = config or ExtractionConfig.of(JobSpec())
     pruned = await prune(tree, comparer)
     valuable = valuable_trajectories(pruned.tree, config.trajectory_threshold)
     result = ExtractionResult(pruned=pruned, valuable=valuable, rollback=[])
+    if proposer is not None and config.closing_step:
+        result.closed, result.errors, result.usage = await close_trajectories(
+            pruned.tree, valuable, proposer, config
+        )
     if reflector is None:
         return result
-    result.rollback, result.errors, result.usage = await rollback_trajectories(
-        pruned.tree, valuable, reflector, config
-    )
+    result.rollback, errors, usage = await rollback_trajectories(pruned.tree, valuable, reflector, config)
+    result.errors += errors
+    result.usage = result.usage + usage
     return result

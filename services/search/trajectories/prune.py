@@ -42,8 +42,15 @@ class PruneResult:
         return node_id
 
 
-def _view(node: Node) -> ActionView:
-    return ActionView(action=node.action or "", observation=node.observation, url=node.url)
+def _view(node: Node, tree: Tree) -> ActionView:
+    parent = tree.nodes.get(node.parent_id) if node.parent_id is not None else None
+    return ActionView(
+        action=node.action or "",
+        observation=node.observation,
+        url=node.url,
+        page=parent.observation if parent else "",
+        page_url=parent.url if parent else "",
+    )
 
 
 def _rank(node: Node) -> tuple[float, int, int]:
@@ -153,7 +160,7 @@ class _Pruner:
                 not child.failed
                 and child.action
                 and self._same_element(node, child)
-                and await self.comparer.redundant(_view(node), _view(child))
+                and await self.comparer.redundant(_view(node, self.tree), _view(child, self.tree))
             ):
                 regrounding = self._regrounding(node, child)
                 if regrounding is not None:
@@ -168,7 +175,7 @@ class _Pruner:
             if child.failed or not child.action:
                 continue
             for other in kept:
-                if await self.comparer.redundant(_view(other), _view(child)):
+                if await self.comparer.redundant(_view(other, self.tree), _view(child, self.tree)):
                     winner, loser = (other, child) if _rank(other) >= _rank(child) else (child, other)
                     regrounding = self._regrounding(winner, loser)
                     if regrounding is not None:

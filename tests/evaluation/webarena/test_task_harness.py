@@ -159,12 +159,12 @@ def test_a_fuzzy_task_without_a_judge_model_names_the_setting() -> None:
     config = TaskConfig(7, "Who?", ("shopping",), ("http://x",), ("string_match",), None, raw)
     suite = WebArenaSuite("webarena", [config], WebArenaSettings())  # the judge: scripted, no script
 
-    class NoPage:
+    class FakeNoPage:
         page = None
 
     episode = Episode("webarena", "7", 0, 0, "Who?", "http://x", answer="Emma")
     with pytest.raises(ConfigError, match="WEBSYNTH_WEBARENA__JUDGE__BACKEND"):
-        suite.task("7").evaluate(NoPage(), episode)  # type: ignore[arg-type]
+        suite.task("7").evaluate(FakeNoPage(), episode)  # type: ignore[arg-type]
 
 
 def test_webarenas_own_site_variables_fill_unset_sites(monkeypatch: pytest.MonkeyPatch) -> None:
