@@ -16,7 +16,7 @@ from dataclasses import asdict, dataclass, field
 from browser_env.allowlist import hosts_of
 from browser_env.env import BrowserEnv, RefusedRequest, Snapshot, StepResult
 from collection.explore import ActionWeights, choose_action
-from collection.records import TransitionRecord, content_hash
+from collection.records import TransitionRecord
 from collection.store import TransitionStore
 from common.actions import ActionType
 
@@ -158,7 +158,7 @@ def _steps(
                 back_depth += 1
             text = str(action)
             new = store.add(
-                TransitionRecord(
+                TransitionRecord.observed(
                     run_id=run_id,
                     episode_index=episode,
                     step_index=step,
@@ -171,7 +171,6 @@ def _steps(
                     screenshot_before=before.screenshot,
                     screenshot_after=after.screenshot,
                     duration_s=result.duration_s,
-                    content_hash=content_hash(before.url, before.text, text, after.url, after.text),
                 )
             )
             if new:

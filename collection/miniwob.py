@@ -21,7 +21,7 @@ from typing import Any
 from browser_env import BrowserEnv, StaticServer
 from browser_env.miniwob import MiniWoBTask
 from collection.explore import choose_action
-from collection.records import TransitionRecord, content_hash
+from collection.records import TransitionRecord
 from collection.store import TransitionStore
 
 
@@ -159,7 +159,7 @@ def _store_steps(
             stats["failed"] += 1
             continue
         new = store.add(
-            TransitionRecord(
+            TransitionRecord.observed(
                 run_id=run_id,
                 episode_index=index,
                 step_index=number,
@@ -170,13 +170,6 @@ def _store_steps(
                 url_after=step.url_after,
                 observation_after=step.observation_after,
                 duration_s=0.0,
-                content_hash=content_hash(
-                    step.url_before,
-                    step.observation_before,
-                    step.action,
-                    step.url_after,
-                    step.observation_after,
-                ),
             )
         )
         stats["stored" if new else "duplicates"] += 1

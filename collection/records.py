@@ -89,6 +89,18 @@ class TransitionRecord(BaseModel):
     def _encode_png(self, value: bytes | None) -> str | None:
         return None if value is None else base64.b64encode(value).decode("ascii")
 
+    @classmethod
+    def observed(cls, **fields: Any) -> TransitionRecord:
+        """A record of a step just seen, its hash computed here so no caller passes one that disagrees."""
+        fields["content_hash"] = content_hash(
+            fields["url_before"],
+            fields["observation_before"],
+            fields["action"],
+            fields["url_after"],
+            fields["observation_after"],
+        )
+        return cls(**fields)
+
     def expected_hash(self) -> str:
         return content_hash(
             self.url_before, self.observation_before, self.action, self.url_after, self.observation_after
