@@ -117,8 +117,9 @@ def test_the_page_of_the_demo_job_draws_every_node_of_the_tree(browser: Browser,
         assert marked == [n["id"] for n in tree if n["terminal_reason"] == kind], kind
     # coloured by value, sized by visits
     drawn = page.eval_on_selector_all(
-        "g.node", "els => els.map(e => [Number(e.dataset.id), e.querySelector('circle').getAttribute('fill'),"
-        " Number(e.querySelector('circle').getAttribute('r'))])"
+        "g.node",
+        "els => els.map(e => [Number(e.dataset.id), e.querySelector('circle').getAttribute('fill'),"
+        " Number(e.querySelector('circle').getAttribute('r'))])",
     )
     fill = {i: f for i, f, _ in drawn}
     size = {i: r for i, _, r in drawn}
@@ -309,6 +310,11 @@ def test_the_page_of_a_running_job_advances_without_a_reload(browser: Browser, p
             page.wait_for_function("document.body.dataset.drawnNodes === '1'", timeout=WAIT_MS)
             assert page.locator("#auth").is_hidden()
             assert page.locator("#live").is_visible()
+            # the policy waits at its gate: the header says so, and the wait grows between polls
+            page.wait_for_function(
+                "document.getElementById('phase').textContent.startsWith('proposing')", timeout=WAIT_MS
+            )
+            assert page.locator("#phase").is_visible()
             page.evaluate("window.sameDocument = true")  # gone if the page reloaded
             for done in range(1, iterations + 1):
                 policy.gate.release()  # one expansion, then the runner waits again
@@ -322,6 +328,7 @@ def test_the_page_of_a_running_job_advances_without_a_reload(browser: Browser, p
             page.wait_for_function("document.body.dataset.status === 'succeeded'", timeout=WAIT_MS)
             assert page.evaluate("window.sameDocument") is True
             assert page.locator("#live").is_hidden()
+            assert page.locator("#phase").is_hidden()  # a finished job is doing nothing
             trajectories = service.trajectories(job.id).items
             options = page.locator("#highlight option").count()
             assert options == 2 + len(trajectories) > 2  # the extracted trajectories appeared

@@ -85,6 +85,20 @@ function wsNumber(n) {
   return Number(n).toLocaleString("en-US");
 }
 
+// What a running job is doing now, as `websynth status` words it (services.search.phases.describe_phase):
+// "proposing for 12 s; last call policy ok in 41.2 s (1,234 tokens)".
+function wsPhaseText(phase) {
+  if (!phase) return "";
+  let text = `${phase.name.replace(/_/g, " ")} ${phase.detail || ""}`.trim();
+  if (phase.for_s !== null && phase.for_s !== undefined) text += ` for ${Math.round(phase.for_s)} s`;
+  const call = phase.last_call;
+  if (call) {
+    text += `; last call ${call.role} ${call.outcome} in ${call.latency_s.toFixed(1)} s (${wsNumber(call.tokens)} tokens)`;
+    if (call.error) text += `: ${call.error.slice(0, 120)}`;
+  }
+  return text;
+}
+
 function wsShowError(message) {
   const box = document.getElementById("error");
   box.textContent = message;

@@ -65,6 +65,13 @@ function renderHeader(job) {
   error.hidden = !job.error;
 }
 
+// Every poll, not only when the tree changed: a slow model call is exactly when nothing else moves.
+function renderPhase(job) {
+  const phase = document.getElementById("phase");
+  phase.textContent = job.status === "running" ? wsPhaseText(job.progress.phase) : "";
+  phase.hidden = !phase.textContent;
+}
+
 function renderStats(job) {
   const p = job.progress;
   const budget = job.settings && job.settings.iterations;
@@ -371,6 +378,7 @@ function show(view) {
   state.view = view;
   renderHeader(view.job);
   renderStats(view.job);
+  renderPhase(view.job);
   renderTimeline(view.timeline);
   renderHighlightSelect(view);
   drawTree(view);
@@ -401,6 +409,7 @@ async function poll() {
     await new Promise((resolve) => setTimeout(resolve, POLL_MS));
     try {
       const job = await source.job();
+      renderPhase(job);
       const key = progressKey(job);
       if (key !== state.lastProgress) {
         state.lastProgress = key;
