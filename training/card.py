@@ -95,11 +95,9 @@ def card_conflict(directory: Path) -> str | None:
     return f"{card} exists and is not a WebSynthesis dataset card; write the export into another folder"
 
 
-def write_card(report: BuildReport) -> Path:
-    """Write ``README.md`` and ``dataset_info.json`` into the build's directory; returns the card.
-
-    Entries of an existing ``dataset_info.json`` for other datasets are kept (LLaMA-Factory reads
-    one such file listing every dataset of a folder)."""
+def render_card(report: BuildReport) -> tuple[str, dict[str, Any]]:
+    """The card's text (``README.md``) and its ``dataset_info.json`` entries, written nowhere
+    (the REST export hands them out; ``write_card`` writes them)."""
     files = _files(report)
     front = {
         "configs": [
@@ -114,8 +112,27 @@ def write_card(report: BuildReport) -> Path:
         "language": ["en"],
         "tags": [CARD_TAG, "web-agents", "sft", report.name],
     }
+    text = f"---\n{yaml.safe_dump(front, sort_keys=False)}---\n\n{_body(report)}"
+    entries = {
+        f"websynth_{report.name}_{c}": {
+            "file_name": name,
+            "formatting": "sharegpt",
+            "columns": {"messages": "messages"},
+            "tags": SHAREGPT_TAGS,
+        }
+        for c, (name, _) in files.items()
+    }
+    return text, entries
+
+
+def write_card(report: BuildReport) -> Path:
+    """Write ``README.md`` and ``dataset_info.json`` into the build's directory; returns the card.
+
+    Entries of an existing ``dataset_info.json`` for other datasets are kept (LLaMA-Factory reads
+    one such file listing every dataset of a folder)."""
+    text, entries = render_card(report)
     card = report.directory / "README.md"
-    write_json_atomic(card, f"---\n{yaml.safe_dump(front, sort_keys=False)}---\n\n{_body(report)}")
+    write_json_atomic(card, text)
     info_path = report.directory / "dataset_info.json"
     info: dict[str, Any] = {}
     if report.files and info_path.exists():
@@ -124,17 +141,7 @@ def write_card(report: BuildReport) -> Path:
         except (OSError, ValueError):
             loaded = {}
         info = loaded if isinstance(loaded, dict) else {}
-    info.update(
-        {
-            f"websynth_{report.name}_{c}": {
-                "file_name": name,
-                "formatting": "sharegpt",
-                "columns": {"messages": "messages"},
-                "tags": SHAREGPT_TAGS,
-            }
-            for c, (name, _) in files.items()
-        }
-    )
+    info.update(entries)
     write_json_atomic(info_path, json.dumps(info, indent=2) + "\n")
     return card
 
@@ -142,15 +149,16 @@ def write_card(report: BuildReport) -> Path:
 THRESHOLD_KNOBS = ("trajectory_threshold", "value_threshold", "failure_threshold", "closing_step", "comparer")
 
 
-def export_card(
+def export_report(
     output: Path,
     stats: ExportStats,
     *,
     job_settings: Mapping[str, Mapping[str, Any]],
     tokenizer: str | None = None,
     max_tokens: int | None = None,
-) -> Path:
-    """The card of one SFT export (``output``, written by ``fit_records``) beside it; the
+    built_by: str = "`websynth export` (one file, both kinds: filter on the `kind` column)",
+) -> BuildReport:
+    """What the card of one SFT export (``output``, written by ``fit_records``) says; the
     thresholds are the source jobs' settings (``job_settings``: job id -> stored spec)."""
     thresholds: dict[str, list[Any]] = {}
     for settings in job_settings.values():
@@ -169,7 +177,7 @@ def export_card(
         tokenizer=tokenizer,
         files={output.stem: output.name},
         thresholds=thresholds,
-        built_by="`websynth export` (one file, both kinds: filter on the `kind` column)",
+        built_by=built_by,
         duplicates=None,
     )
     if stats.unfinished:
@@ -187,7 +195,21 @@ def export_card(
             if longest is not None
             else f"Longest row: {stats.longest_chars} characters (`export --tokenizer` counts tokens)."
         )
-    return write_card(report)
+    return report
+
+
+def export_card(
+    output: Path,
+    stats: ExportStats,
+    *,
+    job_settings: Mapping[str, Mapping[str, Any]],
+    tokenizer: str | None = None,
+    max_tokens: int | None = None,
+) -> Path:
+    """Write the card of one SFT export beside it (see ``export_report``); returns the card."""
+    return write_card(
+        export_report(output, stats, job_settings=job_settings, tokenizer=tokenizer, max_tokens=max_tokens)
+    )
 
 
 def _body(report: BuildReport) -> str:

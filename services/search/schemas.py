@@ -211,6 +211,15 @@ class TreeView(BaseModel):
     nodes: list[TreeNode]
 
 
+class ExportCard(BaseModel):
+    """The dataset card of an export (what ``websynth export`` writes beside its file)."""
+
+    file_name: str = Field(description="the export's file name, as the card names it")
+    records: int = Field(description="records in the export the card describes")
+    readme: str = Field(description="README.md: the Hugging Face dataset card")
+    dataset_info: dict[str, Any] = Field(description="dataset_info.json: LLaMA-Factory's entry for the file")
+
+
 class TrajectoryStepView(FromRow):
     """One training sample: on ``node_id``'s page the agent should answer ``messages[-1]``."""
 

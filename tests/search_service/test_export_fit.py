@@ -239,3 +239,30 @@ def test_the_cli_will_not_overwrite_a_readme_that_is_not_a_card(api, tmp_path) -
     assert result.exit_code == 2 and "not a WebSynthesis dataset card" in result.output
     assert (tmp_path / "README.md").read_text(encoding="utf-8") == "# my project\n"
     assert not (tmp_path / "sft.jsonl").exists()
+
+
+def test_the_rest_card_is_the_card_the_cli_writes(api, job_id, fitted, tokenizer_dir) -> None:
+    from services.search.api.results import REST_BUILT_BY
+
+    out, records, _ = fitted
+    params = {"max_tokens": 1024, "tokenizer": str(tokenizer_dir), "file_name": out.name}
+    answer = api.get(f"/v1/jobs/{job_id}/export/card", params=params)
+    assert answer.status_code == 200, answer.text
+    card = answer.json()
+    assert card["records"] == len(records) and card["file_name"] == out.name
+    by_cli = (out.parent / "README.md").read_text(encoding="utf-8")
+    cli_built_by = "`websynth export` (one file, both kinds: filter on the `kind` column)"
+    assert card["readme"].replace(REST_BUILT_BY, cli_built_by) == by_cli
+    assert card["dataset_info"] == json.loads((out.parent / "dataset_info.json").read_text(encoding="utf-8"))
+    # over all jobs (the demo has one), without a tokenizer: the card says the longest record in characters
+    answer = api.get("/v1/export/card")
+    assert answer.status_code == 200, answer.text
+    assert answer.json()["file_name"] == "export.jsonl" and "characters" in answer.json()["readme"]
+
+
+def test_the_rest_card_refuses_a_file_name_that_is_a_path(api, job_id) -> None:
+    for name in ("../x.jsonl", "sft.json", "/etc/sft.jsonl"):
+        answer = api.get(f"/v1/jobs/{job_id}/export/card", params={"file_name": name})
+        assert answer.status_code == 422, name
+    answer = api.get("/v1/jobs/no-such-job/export/card")
+    assert answer.status_code == 404 and "no-such-job" in answer.json()["detail"]

@@ -6,7 +6,7 @@ import functools
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
-from typing import IO, Annotated, Literal
+from typing import IO, Annotated, Any, Literal
 
 from fastapi import APIRouter, Depends, Query
 from fastapi.responses import StreamingResponse
@@ -16,7 +16,7 @@ from services.search.api.deps import ServiceDep, require_token
 from services.search.api.errors import ERRORS, JSONL
 from services.search.api.jobs import JobId
 from services.search.jobs import JobError
-from services.search.schemas import JobStatusName, StoredText, TrajectoryList, TreeView
+from services.search.schemas import ExportCard, JobStatusName, StoredText, TrajectoryList, TreeView
 from services.search.trajectories import ExportStats
 
 router = APIRouter(prefix="/v1", tags=["results"], dependencies=[Depends(require_token)], responses=ERRORS)
@@ -36,6 +36,16 @@ Tokenizer = Annotated[
         description="a tokenizer folder on the API server to count tokens with (the base model you train)",
     ),
 ]
+FileName = Annotated[
+    str,
+    Query(
+        min_length=7,
+        max_length=200,
+        pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*\.jsonl$",
+        description="the name the export is saved under (the card's data file)",
+    ),
+]
+REST_BUILT_BY = "the search API's export (`GET /v1/export.jsonl`; one file, both kinds: filter on `kind`)"
 Unfinished = Annotated[
     bool, Query(description="also export trajectories that do not end in stop (left out by default)")
 ]
@@ -79,6 +89,15 @@ def _counter(max_tokens: int | None, tokenizer: str | None) -> TokenCounter | No
     if max_tokens is not None and tokenizer is None:
         raise InvalidExport("max_tokens needs tokenizer (the folder of the tokenizer to count tokens with)")
     return _token_counter(tokenizer) if tokenizer is not None else None
+
+
+def _export(
+    service: ServiceDep, filters: dict[str, Any], max_tokens: int | None, tokenizer: str | None
+) -> tuple[Iterator[str], ExportStats]:
+    """The export's lines (written as they are read) and the stats they fill in."""
+    count = _counter(max_tokens, tokenizer)
+    stats = ExportStats()
+    return service.export_lines(**filters, max_tokens=max_tokens, count=count, stats=stats), stats
 
 
 def _export_response(lines: Iterator[str], stats: ExportStats) -> StreamingResponse:
@@ -128,18 +147,8 @@ def export_job(
     max_tokens: MaxTokens = None,
     tokenizer: Tokenizer = None,
 ) -> StreamingResponse:
-    count = _counter(max_tokens, tokenizer)
-    stats = ExportStats()
-    lines = service.export_lines(
-        job_id=job_id,
-        kind=kind,
-        min_value=min_value,
-        unfinished=unfinished,
-        max_tokens=max_tokens,
-        count=count,
-        stats=stats,
-    )
-    return _export_response(lines, stats)
+    filters = {"job_id": job_id, "kind": kind, "min_value": min_value, "unfinished": unfinished}
+    return _export_response(*_export(service, filters, max_tokens, tokenizer))
 
 
 @router.get(
@@ -155,16 +164,77 @@ def export_all(
     max_tokens: MaxTokens = None,
     tokenizer: Tokenizer = None,
 ) -> StreamingResponse:
-    count = _counter(max_tokens, tokenizer)
-    stats = ExportStats()
-    lines = service.export_lines(
-        kind=kind,
-        status=status,
-        task_id=task_id,
-        min_value=min_value,
-        unfinished=unfinished,
+    filters = {
+        "kind": kind,
+        "status": status,
+        "task_id": task_id,
+        "min_value": min_value,
+        "unfinished": unfinished,
+    }
+    return _export_response(*_export(service, filters, max_tokens, tokenizer))
+
+
+def _card(
+    service: ServiceDep,
+    lines: Iterator[str],
+    stats: ExportStats,
+    file_name: str,
+    tokenizer: str | None,
+    max_tokens: int | None,
+) -> ExportCard:
+    """Runs the export to its end (the card counts what it holds), then renders its card."""
+    from training.card import export_report, render_card
+
+    for _ in lines:
+        pass
+    settings = {j: service.get(j).settings for j in stats.jobs}
+    report = export_report(
+        Path(file_name),
+        stats,
+        job_settings=settings,
+        tokenizer=tokenizer,
         max_tokens=max_tokens,
-        count=count,
-        stats=stats,
+        built_by=REST_BUILT_BY,
     )
-    return _export_response(lines, stats)
+    readme, info = render_card(report)
+    return ExportCard(file_name=file_name, records=stats.total, readme=readme, dataset_info=info)
+
+
+@router.get(
+    "/jobs/{job_id}/export/card",
+    summary="The dataset card of one job's export (the same filters as export.jsonl)",
+)
+def export_job_card(
+    job_id: JobId,
+    service: ServiceDep,
+    kind: TrajectoryKindName | None = None,
+    min_value: float | None = None,
+    unfinished: Unfinished = False,
+    max_tokens: MaxTokens = None,
+    tokenizer: Tokenizer = None,
+    file_name: FileName = "export.jsonl",
+) -> ExportCard:
+    filters = {"job_id": job_id, "kind": kind, "min_value": min_value, "unfinished": unfinished}
+    return _card(service, *_export(service, filters, max_tokens, tokenizer), file_name, tokenizer, max_tokens)
+
+
+@router.get("/export/card", summary="The dataset card of the export over all matching jobs (same filters)")
+def export_all_card(
+    service: ServiceDep,
+    kind: TrajectoryKindName | None = None,
+    status: JobStatusName | None = None,
+    task_id: StoredText | None = None,
+    min_value: float | None = None,
+    unfinished: Unfinished = False,
+    max_tokens: MaxTokens = None,
+    tokenizer: Tokenizer = None,
+    file_name: FileName = "export.jsonl",
+) -> ExportCard:
+    filters = {
+        "kind": kind,
+        "status": status,
+        "task_id": task_id,
+        "min_value": min_value,
+        "unfinished": unfinished,
+    }
+    return _card(service, *_export(service, filters, max_tokens, tokenizer), file_name, tokenizer, max_tokens)
