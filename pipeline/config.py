@@ -7,11 +7,13 @@ overlap each other, so nothing trained on can be evaluated on.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from common.settings import BackendSettings
 from evaluation.suites.miniwob import HELDOUT_SEEDS, TASKS, TRAIN_SEEDS
 
 CONDITIONS = ("base", "synthetic", "real", "mixed")
@@ -42,6 +44,7 @@ class TrainSpec(_Strict):
     learning_rate: float = Field(2e-4, gt=0)
     gradient_accumulation_steps: int = Field(1, ge=1)
     world_model_steps: int = Field(60, ge=1)
+    textui_steps: int = Field(20, ge=1, description="stage 1 of each policy adapter (with a teacher)")
     reward_steps: int = Field(40, ge=1)
     policy_steps: int = Field(40, ge=1)
     eval_fraction: float = Field(0.1, ge=0, lt=1)
@@ -97,6 +100,14 @@ class PipelineConfig(_Strict):
     reward: RewardSpec = Field(default_factory=RewardSpec)
     synthesis: SynthesisSpec = Field(default_factory=SynthesisSpec)
     eval: EvalSpec = Field(default_factory=EvalSpec)
+    # An OpenAI-compatible endpoint (any backend of common.llm) answering the TextUI questions on
+    # the train episodes' transitions: with one, every policy adapter is the two-stage curriculum
+    # (stage 1 TextUI, stage 2 its trajectories); without, stage 2 alone.
+    teacher: BackendSettings | None = None
+    # An LLM judge as the reward model (the paper's GPT-4o role): with one, no reward adapter is
+    # trained; agreement and synthesis ask the judge. Without, a LoRA reward model is trained on
+    # the real episodes' rewards.
+    judge: BackendSettings | None = None
 
     @model_validator(mode="after")
     def _check(self) -> PipelineConfig:
@@ -134,6 +145,16 @@ def load_pipeline_config(path: str | Path, **overrides: object) -> PipelineConfi
     if not isinstance(raw, dict):
         raise PipelineConfigError(f"{path}: the config must be a mapping (name, tasks, ...)")
     raw.update({k: v for k, v in overrides.items() if v is not None})
+    for role in ("teacher", "judge"):
+        spec = raw.get(role)
+        if isinstance(spec, dict) and isinstance(spec.get("api_key"), str):
+            # `api_key: ${OPENAI_API_KEY}`: the key stays out of the file
+            key = os.path.expandvars(spec["api_key"])
+            if "$" in key:
+                raise PipelineConfigError(
+                    f"{path}: {role}.api_key {spec['api_key']} names an environment variable that is not set"
+                )
+            raw[role] = {**spec, "api_key": key}
     try:
         return PipelineConfig.model_validate(raw)
     except ValidationError as exc:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 from common.settings import BackendSettings
 from pipeline.config import PipelineConfig
@@ -24,6 +25,14 @@ def local_backend(
         timeout_s=3600.0,
         max_model_len=config.context,
     )
+
+
+def reward_backend(config: PipelineConfig, reward: dict[str, Any], max_tokens: int) -> BackendSettings:
+    """The reward role's backend: the configured judge as it is (its own ``max_tokens``: a judge
+    reasons before it scores), else the base model with the reward stage's adapter."""
+    if config.judge is not None:
+        return config.judge
+    return local_backend(config, "reward", reward["adapter"], max_tokens)
 
 
 def set_threads(threads: int) -> None:

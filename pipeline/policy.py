@@ -10,7 +10,8 @@
 N is the size of the smaller of (b) and (c) that has any sample; every trained condition gets N
 samples drawn with a seeded generator, so the comparison is at an equal number of samples. A
 condition without samples is not trained and the report says so. Each adapter is stage 2 of the
-curriculum (behaviour cloning) on the base model; no TextUI stage, since no teacher is configured.
+curriculum (behaviour cloning) on the base model, after stage 1 on the TextUI data when a teacher
+is configured (``pipeline.textui``) and some of its answers survived.
 """
 
 from __future__ import annotations
@@ -122,9 +123,11 @@ def run_policy_training(
     name: str,
     dataset: dict[str, Any],
     run_dir: Path,
+    textui: dict[str, Any] | None = None,
     on_progress: ProgressCallback = no_progress,
 ) -> dict[str, Any]:
     started = time.perf_counter()
+    files = [Path(f) for f in (textui or {}).get("files", [])]
     trained = train_adapter(
         config,
         f"trajectories-{name}",
@@ -132,5 +135,6 @@ def run_policy_training(
         run_dir / "adapters" / f"policy-{name}",
         config.train.policy_steps,
         on_progress,
+        first=("textui", files, config.train.textui_steps) if files else None,
     )
     return {**trained, "samples": dataset["samples"], "wall_s": time.perf_counter() - started}

@@ -54,6 +54,17 @@ def render(config: PipelineConfig, stages: dict[str, dict[str, Any] | None]) -> 
         f"{ev.max_steps} steps, constrained actions, {ev.max_tokens} reply tokens.",
         "",
     ]
+    if config.teacher is not None:
+        textui = stages.get("textui") or {}
+        lines += [
+            f"TextUI (stage 1 of every policy adapter, {tr.textui_steps} steps): teacher "
+            f"`{config.teacher.backend}/{config.teacher.model}`, rows {textui.get('counts', 'pending')}, "
+            f"dropped {textui.get('dropped', {})}.",
+            "",
+        ]
+    if config.judge is not None:
+        judge = f"{config.judge.backend}/{config.judge.model}"
+        lines += [f"Reward: the LLM judge `{judge}` (no reward adapter).", ""]
     lines += _comparison(config, stages)
     lines += _costs(stages)
     lines += _fidelity(stages.get("fidelity"))
@@ -212,7 +223,7 @@ def _training(stages: dict[str, dict[str, Any] | None]) -> list[str]:
     named = [("world model", stages.get("world-model")), ("reward model", stages.get("reward"))]
     named += [(f"policy {k.removeprefix('train-')}", v) for k, v in stages.items() if k.startswith("train-")]
     for name, s in named:
-        if s:
+        if s and "train_records" in s:  # a judge as the reward trains nothing
             lines.append(
                 f"| {name} | {s['train_records']} / {s['eval_records']} | {s['steps']} | "
                 f"{_num(s['eval_loss_before'])} → {_num(s['eval_loss_after'])} |"
@@ -231,8 +242,13 @@ def _artifacts(config: PipelineConfig, stages: dict[str, dict[str, Any] | None])
         add("collect", f"`{c['episodes_file']}`, `{c['transitions_file']}`")
     if (w := stages.get("world-model")) is not None:
         add("world-model", f"dataset `{w['dataset']}` ({w['rows']} rows); adapter `{w['adapter']}`")
+    if (t := stages.get("textui")) is not None:
+        add("textui", f"`{t['dir']}` ({t['rows']} rows; teacher `{t['teacher']}`)")
     if (r := stages.get("reward")) is not None:
-        add("reward", f"dataset `{r['dataset']}` ({r['rows']} rows); adapter `{r['adapter']}`")
+        if r.get("judge"):
+            add("reward", f"the LLM judge `{r['judge']}`")
+        else:
+            add("reward", f"dataset `{r['dataset']}` ({r['rows']} rows); adapter `{r['adapter']}`")
     if (s := stages.get("synthesize")) is not None:
         for key, j in (s.get("jobs") or {}).items():
             add("synthesize", f"search job `{j['id']}` ({key})")
@@ -242,7 +258,9 @@ def _artifacts(config: PipelineConfig, stages: dict[str, dict[str, Any] | None])
             add("policy-data", f"{name}: `{ds['path']}` ({ds['samples']} samples)")
     for key, value in stages.items():
         if key.startswith("train-") and value:
-            add(key, f"adapter `{value['adapter']}`")
+            stage1 = value.get("stage1")
+            after = f" (after stage 1 {stage1['name']}: {stage1['steps']} steps)" if stage1 else ""
+            add(key, f"adapter `{value['adapter']}`{after}")
         if key.startswith("eval-") and value:
             add(key, f"evaluation run `{value['eval_run']}` ({value['episodes']} episodes)")
     return [*lines, ""]

@@ -13,6 +13,9 @@ The search reads value >= ``value_threshold`` (0.9: only a 5) as a goal. Agreeme
 the held-out episodes (seeds never trained on): the reward model scores each one's last step, a
 5 counts as "success", compared with the task's own verdict; the report gives accuracy, the
 confusion counts and the majority-class rate beside it.
+
+With a ``judge`` in the config (an LLM behind an OpenAI-compatible endpoint, the paper's way) no
+reward model is trained: the judge is scored for agreement the same way and scores the search.
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ from common.prompts import REWARD, reward_messages
 from common.schemas import HistoryStep
 from common.settings import RewardSettings, Settings
 from pipeline.config import PipelineConfig
-from pipeline.models import local_backend
+from pipeline.models import reward_backend
 from pipeline.training import base_model_path, train_adapter
 from pipeline.world_model import split_episodes
 from training.progress import ProgressCallback, no_progress
@@ -84,6 +87,9 @@ def run_reward(
     from common.prompts.fit import load_token_counter
 
     started = time.perf_counter()
+    if config.judge is not None:  # the judge is the reward model: nothing to train
+        judge = f"{config.judge.backend}/{config.judge.model}"
+        return {"judge": judge, "adapter": None, "rows": 0, "wall_s": 0.0}
     train, _ = split_episodes(config, collected["episodes_file"])
     count = load_token_counter(base_model_path(config))
     rows = [r for r in reward_rows(train) if not over_budget(r["messages"], config.train.max_length, count)]
@@ -135,9 +141,7 @@ def run_agreement(
     held = balanced([e for e in held if e.steps], config.reward.episodes)
     settings = Settings(
         _env_file=None,
-        reward=RewardSettings(
-            llm=local_backend(config, "reward", reward["adapter"], config.reward.max_tokens)
-        ),
+        reward=RewardSettings(llm=reward_backend(config, reward, config.reward.max_tokens)),
     )
 
     async def go() -> tuple[list[Any], dict[str, Any]]:

@@ -32,6 +32,7 @@ def stage_names(config: PipelineConfig) -> list[str]:
     trained = [c for c in config.eval.conditions if c != "base"]
     return [
         "collect",
+        *(["textui"] if config.teacher is not None else []),
         "world-model",
         "fidelity",
         "reward",
@@ -82,9 +83,12 @@ def run_pipeline(
         from pipeline.policy import run_policy_data, run_policy_training
         from pipeline.reward import run_agreement, run_reward
         from pipeline.synthesize import run_synthesis
+        from pipeline.textui import run_textui
         from pipeline.world_model import run_fidelity, run_world_model
 
         stage("collect", lambda: run_collect(config, sessions, config.run_dir))
+        if config.teacher is not None:
+            stage("textui", lambda: run_textui(config, stages["collect"], config.run_dir, on_progress))
         stage("world-model", lambda: run_world_model(config, stages["collect"], config.run_dir, on_progress))
         stage("fidelity", lambda: run_fidelity(config, stages["collect"], stages["world-model"]))
         stage("reward", lambda: run_reward(config, stages["collect"], config.run_dir, on_progress))
@@ -107,7 +111,7 @@ def run_pipeline(
                 stage(
                     f"train-{condition}",
                     lambda c=condition: run_policy_training(
-                        config, c, datasets[c], config.run_dir, on_progress
+                        config, c, datasets[c], config.run_dir, stages.get("textui"), on_progress
                     ),
                 )
         for condition in config.eval.conditions:

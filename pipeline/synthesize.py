@@ -2,7 +2,8 @@
 
 The three model services run as real HTTP servers on loopback (as ``websynth demo`` runs them):
 the policy is the base model (replies constrained to valid actions), the world model and the
-reward are the base model with the adapters of stages 2 and 3. Each job's objective and start
+reward are the base model with the adapters of stages 2 and 3 (the reward: the judge, when one is
+configured). Each job's objective and start
 page come from the live task: the task is started at its seed in the browser and its utterance
 and first accessibility tree are submitted. Jobs are rows of the search tables (the configured
 database); a job id is noted as soon as it exists, so a killed stage resumes the same jobs
@@ -22,7 +23,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from common.settings import PolicySettings, RewardSettings, SearchSettings, Settings, WorldModelSettings
 from pipeline.config import PipelineConfig
-from pipeline.models import local_backend
+from pipeline.models import local_backend, reward_backend
 from pipeline.state import RunState
 
 STAGE = "synthesize"
@@ -30,7 +31,7 @@ TERMINAL = ("succeeded", "failed", "cancelled")
 
 
 def synthesis_settings(
-    config: PipelineConfig, database_url: str, wm_adapter: str, reward_adapter: str
+    config: PipelineConfig, database_url: str, wm_adapter: str, reward: dict[str, Any]
 ) -> Settings:
     s = config.synthesis
     return Settings(
@@ -46,9 +47,7 @@ def synthesis_settings(
         world_model=WorldModelSettings(
             port=0, llm=local_backend(config, "world_model", wm_adapter, s.world_model_max_tokens)
         ),
-        reward=RewardSettings(
-            port=0, llm=local_backend(config, "reward", reward_adapter, s.reward_max_tokens)
-        ),
+        reward=RewardSettings(port=0, llm=reward_backend(config, reward, s.reward_max_tokens)),
         search=SearchSettings(
             iterations=s.iterations,
             max_depth=s.max_depth,
@@ -130,7 +129,7 @@ def run_synthesis(
     from services.search.schemas import JobCreate
 
     started = time.perf_counter()
-    settings = synthesis_settings(config, database_url, wm["adapter"], reward["adapter"])
+    settings = synthesis_settings(config, database_url, wm["adapter"], reward)
     service = JobService(sessions, settings, enqueue=lambda *_: None)
     noted = state.scratch(STAGE)
     starts = noted.get("starts") or start_tasks(config, collection_port(collected))

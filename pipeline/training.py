@@ -33,14 +33,31 @@ def train_adapter(
     output_dir: Path,
     max_steps: int,
     on_progress: ProgressCallback = no_progress,
+    first: tuple[str, list[Path], int] | None = None,
 ) -> dict[str, Any]:
-    """Train one adapter on ``datasets``; returns its directory and the stage's numbers."""
+    """Train one adapter on ``datasets``; returns its directory and the last stage's numbers.
+
+    ``first`` (name, files, steps): a stage trained before it on the same adapter, the files in
+    the order given (the curriculum's stage 1: TextUI in the paper's order)."""
     from training.trainer import train
 
     spec = config.train
-    records = sum(1 for p in datasets for line in p.open(encoding="utf-8") if line.strip())
-    # enough passes over the data for the step budget, no more (the trainer tokenizes every pass)
-    epochs = max(1, math.ceil(max_steps * spec.gradient_accumulation_steps / max(1, records)))
+
+    def stage(stage_name: str, files: list[Path], steps: int, order: str) -> StageSpec:
+        records = sum(1 for p in files for line in p.open(encoding="utf-8") if line.strip())
+        # enough passes over the data for the step budget, no more (the trainer tokenizes every pass)
+        epochs = max(1, math.ceil(steps * spec.gradient_accumulation_steps / max(1, records)))
+        return StageSpec(
+            name=stage_name,
+            datasets=[DatasetSpec(path=p) for p in files],
+            order=order,
+            eval_fraction=spec.eval_fraction,
+            epochs=epochs,
+            max_steps=steps,
+        )
+
+    stages = [stage(first[0], first[1], first[2], "sequential")] if first else []
+    stages.append(stage(name, datasets, max_steps, "shuffled"))
     train_config = TrainConfig(
         base_model=base_model_path(config),
         output_dir=output_dir,
@@ -50,31 +67,26 @@ def train_adapter(
         optim=OptimSpec(
             learning_rate=spec.learning_rate,
             gradient_accumulation_steps=spec.gradient_accumulation_steps,
-            epochs=epochs,
-            max_steps=max_steps,
             warmup_steps=0,
             lr_scheduler="constant",
         ),
         save_steps=max(10, max_steps // 3),
         eval_steps=max(10, max_steps // 2),
         logging_steps=5,
-        stages=[
-            StageSpec(
-                name=name,
-                datasets=[DatasetSpec(path=p) for p in datasets],
-                order="shuffled",
-                eval_fraction=spec.eval_fraction,
-            )
-        ],
+        stages=stages,
     )
     result = train(train_config, on_progress=on_progress)
-    stage = result.stages[-1]
-    return {
-        "adapter": stage.adapter_dir,
-        "train_records": stage.train_records,
-        "eval_records": stage.eval_records,
-        "steps": stage.steps,
-        "train_loss": stage.train_loss,
-        "eval_loss_before": stage.eval_loss_before,
-        "eval_loss_after": stage.eval_loss_after,
+    last = result.stages[-1]
+    out = {
+        "adapter": last.adapter_dir,
+        "train_records": last.train_records,
+        "eval_records": last.eval_records,
+        "steps": last.steps,
+        "train_loss": last.train_loss,
+        "eval_loss_before": last.eval_loss_before,
+        "eval_loss_after": last.eval_loss_after,
     }
+    if first:
+        s1 = result.stages[0]
+        out["stage1"] = {"name": first[0], "train_records": s1.train_records, "steps": s1.steps}
+    return out

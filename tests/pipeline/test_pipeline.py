@@ -22,6 +22,7 @@ from pipeline.run import run_pipeline, stage_names
 from services.search.jobs.tables import Job
 from tests.helpers.models import tiny_qwen2_checkpoint
 from tests.search_service.databases import create_database, drop_database
+from training.textui import KINDS
 
 
 @pytest.fixture
@@ -176,3 +177,58 @@ def test_agreement_episodes_take_each_task_in_turn() -> None:
         ("a", 0), ("b", 0), ("c", 0), ("a", 1), ("b", 1), ("c", 1), ("a", 2)
     ]  # fmt: skip
     assert len(balanced(episodes[:2], 5)) == 2
+
+
+def test_a_teacher_adds_stage_1_and_a_judge_replaces_the_reward_model(tmp_path: Path, pg_url: str) -> None:
+    """Scripted backends stand in for the two OpenAI-compatible endpoints (FakeTeacher, FakeJudge):
+    the teacher's TextUI rows become stage 1 of the policy adapter, the judge scores agreement and
+    the search, and no reward adapter is trained."""
+    torch.set_num_threads(1)
+    teacher = tmp_path / "fake-teacher.json"
+    teacher.write_text(
+        json.dumps(
+            {
+                "replies": [
+                    "Let's think step-by-step. The page holds one button. The functionality of this "
+                    "element is to end the task. In summary, the web page now displays the next task."
+                ]
+            }
+        ),
+        encoding="utf-8",
+    )
+    judge = tmp_path / "fake-judge.json"
+    judge.write_text(json.dumps({"replies": ["Reason: the button was clicked.\nScore: 5"]}), encoding="utf-8")
+    base = mechanics_config(tmp_path, pg_url).model_dump(mode="json")
+    config = PipelineConfig.model_validate(
+        {
+            **base,
+            "name": "with-teacher-and-judge",
+            "report_path": None,
+            "fidelity": {"transitions": 0},
+            "eval": {**base["eval"], "conditions": ["base", "real"]},
+            "train": {**base["train"], "textui_steps": 2},
+            "teacher": {"backend": "scripted", "model": "fake-teacher", "script": str(teacher)},
+            "judge": {"backend": "scripted", "model": "fake-judge", "script": str(judge)},
+        }
+    )
+    assert stage_names(config)[:3] == ["collect", "textui", "world-model"]
+    result = run_pipeline(config)
+    stages, report = result.stages, result.report.read_text(encoding="utf-8")
+
+    textui = stages["textui"]
+    assert textui["teacher"] == "scripted/fake-teacher" and textui["rows"] > 0
+    assert [Path(f).stem for f in textui["files"]] == list(KINDS)  # the paper's order
+    assert (Path(textui["dir"]) / "README.md").is_file()  # the dataset card
+    assert textui["dir"] in report and "scripted/fake-teacher" in report
+
+    assert stages["reward"]["adapter"] is None and stages["reward"]["judge"] == "scripted/fake-judge"
+    assert not (result.run_dir / "adapters" / "reward").exists()
+    agreement = stages["agreement"]
+    assert agreement["episodes"] == 2 and agreement["failed"] == 0
+    assert [r["score"] for r in agreement["rows"]] == [5, 5]  # the judge's verdicts, not a model's
+    assert "the LLM judge `scripted/fake-judge`" in report
+
+    trained = stages["train-real"]
+    assert trained["stage1"]["name"] == "textui" and trained["stage1"]["steps"] == 2
+    assert (Path(trained["adapter"]) / "adapter_config.json").is_file()
+    assert "after stage 1 textui" in report
