@@ -48,10 +48,11 @@ def site(fixtures_dir: Path) -> Site:
 
 @pytest.fixture
 def make_stack(tmp_path: Path) -> Iterator[Callable[..., Stack]]:
-    """``make_stack(script, **search_settings)``: the running stack (no worker until started)."""
+    """``make_stack(script, services=None, **search_settings)``: the running stack (no worker until
+    started); ``services`` replaces a scripted model service by the test's own URL."""
     with ExitStack() as exit_stack:
 
-        def make(script: Script, **search: Any) -> Stack:
-            return build_stack(script, tmp_path, exit_stack, **search)
+        def make(script: Script, services: dict[str, str] | None = None, **search: Any) -> Stack:
+            return build_stack(script, tmp_path, exit_stack, services=services, **search)
 
         yield make

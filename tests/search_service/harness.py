@@ -200,10 +200,12 @@ def build_stack(
     db_url: str | None = None,
     redis_url: str = REDIS,
     broker_url: str = BROKER,
+    services: dict[str, str] | None = None,
     **search: Any,
 ) -> Stack:
     """The stack on the machine's servers, or on the ones a fault test started (``db_url`` a
-    migrated database, ``redis_url``, ``broker_url``); its own database, queue and keys go afterwards."""
+    migrated database, ``redis_url``, ``broker_url``); its own database, queue and keys go afterwards.
+    ``services``: role -> URL of a model service the test runs itself (a flaky one, a late one)."""
     if db_url is None:
         db_url = create_database()
         exit_stack.callback(drop_database, db_url)
@@ -211,7 +213,7 @@ def build_stack(
     namespace = f"websynth_test_{uuid.uuid4().hex[:10]}"
     exit_stack.callback(_delete_queue, queue, broker_url)
     exit_stack.callback(_delete_keys, namespace, redis_url)
-    urls = model_services(script, exit_stack)
+    urls = {**model_services(script, exit_stack), **(services or {})}
     settings = stack_settings(
         db_url, queue, namespace, urls, redis_url=redis_url, broker_url=broker_url, **search
     )

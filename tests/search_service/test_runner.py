@@ -1,19 +1,21 @@
 """The runner (run_job) against model services that are down, come back, restart mid-job or refuse its
 token: the job waits, reruns the batch with the tree untouched, or fails naming what to fix.
+
+The outage and service-wait paths run as production runs them: submitted over REST, run by a
+Celery worker process, on Postgres, Redis and RabbitMQ (``make_stack``); the flaky or late model
+service is the test's own server, named to the stack with ``services=``.
 """
 
 from __future__ import annotations
 
 import asyncio
 import socket
-import threading
-import uuid
+from collections.abc import Callable
 from contextlib import ExitStack
 from pathlib import Path
 
 import pytest
 from sqlalchemy import func, select
-from sqlalchemy.orm import sessionmaker
 
 from common.db import make_engine, session_factory
 from common.db.migrate import upgrade
@@ -30,74 +32,63 @@ from services.search.jobs import JobService, ModelCall
 from services.search.runner import run_job
 from services.search.schemas import JobCreate
 from services.world_model.role import WorldModel
-from tests.search_service.databases import create_database, drop_database
 from tests.search_service.harness import (
     MODEL_TOKEN,
-    REDIS,
     FakeRestartingService,
-    _delete_keys,
+    Stack,
     model_services,
 )
 from tests.search_service.scripted_site import OBJECTIVE, Script, Site
 
+NODE_FIELDS = (
+    "id",
+    "parent_id",
+    "action",
+    "url",
+    "value",
+    "visits",
+    "terminal_reason",
+    "unexpandable_reason",
+)
 
-def postgres_and_redis(stack: ExitStack) -> tuple[str, sessionmaker, str]:
-    """A fresh Postgres database and a Redis key namespace of the test's own, both removed at exit:
-    the runner's outage paths run on the parts production runs on."""
-    url = create_database()
-    stack.callback(drop_database, url)
-    engine = make_engine(url)
-    stack.callback(engine.dispose)
-    namespace = f"websynth_test_{uuid.uuid4().hex[:10]}"
-    stack.callback(_delete_keys, namespace)
-    return url, session_factory(engine), namespace
+
+def _tree(stack: Stack, job_id: str) -> list[tuple]:
+    nodes = stack.api.get(f"/v1/jobs/{job_id}/tree").json()["nodes"]
+    return [tuple(n[f] for f in NODE_FIELDS) for n in nodes]
 
 
-def _run(tmp: Path, site: Site, down: range) -> tuple[dict, list[tuple], int]:
-    with ExitStack() as stack:
-        url, sessions, namespace = postgres_and_redis(stack)
-        urls = model_services(Script(site), stack)
-        policy_settings = Settings(_env_file=None).policy.model_copy(update={"auth_token": MODEL_TOKEN})
-        policy = Policy(ScriptedBackend(Script(site).policy), policy_settings)
-        flaky = FakeRestartingService(create_app("policy", policy, policy_settings), down)
-        server = LocalServer(flaky).start()
-        stack.callback(server.stop)
-        settings = Settings(
-            _env_file=None,
-            database_url=url,
-            policy={"url": server.url, "auth_token": MODEL_TOKEN},
-            world_model={"url": urls["world_model"], "auth_token": MODEL_TOKEN},
-            reward={"url": urls["reward"], "auth_token": MODEL_TOKEN},
-            redis_url=REDIS,
-            search={"outage_backoff_s": 0.05, "outage_retries": 3, "cache_namespace": namespace},
+def _rerun(make_stack: Callable[..., Stack], site: Site, down: range) -> tuple[dict, list[tuple], int]:
+    """A job through the API and a worker process, its policy service answering 503 to the
+    requests numbered in ``down``."""
+    policy_settings = Settings(_env_file=None).policy.model_copy(update={"auth_token": MODEL_TOKEN})
+    policy = Policy(ScriptedBackend(Script(site).policy), policy_settings)
+    flaky = FakeRestartingService(create_app("policy", policy, policy_settings), down)
+    server = LocalServer(flaky).start()
+    try:
+        stack = make_stack(
+            Script(site), services={"policy": server.url}, outage_backoff_s=0.05, outage_retries=3
         )
-        service = JobService(sessions, settings, enqueue=lambda *_: None)
-        job = service.submit(
-            JobCreate(
-                objective=OBJECTIVE,
-                start_url=site.root_url,
-                observation=site.root_page,
-                iterations=6,
-                seed=4,
-                parallel=1,  # one call per batch: the request count below is exact (W = 4: test_parallel)
-            )
+        stack.start_worker()
+        job = stack.submit(
+            objective=OBJECTIVE,
+            start_url=site.root_url,
+            observation=site.root_page,
+            iterations=6,
+            seed=4,
+            parallel=1,  # one call per batch: the request count below is exact (W = 4: test_parallel)
         )
-        asyncio.run(run_job(job.id, job_environment(settings, sessions)))
-        nodes = [
-            (n.id, n.parent_id, n.action, n.url, n.value, n.visits, n.terminal_reason, n.unexpandable_reason)
-            for n in service.tree(job.id).nodes
-        ]
-        return service.get(job.id).model_dump(), nodes, flaky.calls
+        done = stack.wait(job["id"], timeout=120)
+        return done, _tree(stack, job["id"]), flaky.calls
+    finally:
+        server.stop()
 
 
 def test_an_unavailable_policy_mid_job_reruns_the_iteration_and_gives_the_same_tree(
-    tmp_path: Path, site: Site
-):
-    (tmp_path / "a").mkdir()
-    (tmp_path / "b").mkdir()
-    clean, clean_nodes, clean_calls = _run(tmp_path / "a", site, range(0))
+    make_stack: Callable[..., Stack], site: Site
+) -> None:
+    clean, clean_nodes, clean_calls = _rerun(make_stack, site, range(0))
     # the 3rd iteration's propose call fails with all of the client's own retries (3 requests)
-    flaky, flaky_nodes, flaky_calls = _run(tmp_path / "b", site, range(3, 6))
+    flaky, flaky_nodes, flaky_calls = _rerun(make_stack, site, range(3, 6))
     assert clean["status"] == flaky["status"] == "succeeded"
     assert flaky_nodes == clean_nodes  # no node closed as unexpandable by the outage
     assert all(node[-1] is None for node in flaky_nodes) and len(flaky_nodes) > 6
@@ -112,87 +103,53 @@ def _closed_port_url() -> str:
         return f"http://127.0.0.1:{s.getsockname()[1]}"
 
 
-def test_job_with_world_model_down_fails_naming_it_and_its_command(tmp_path: Path, site: Site) -> None:
-    url = f"sqlite:///{tmp_path / 'jobs.db'}"
-    upgrade(url)
-    sessions = session_factory(make_engine(url))
+def test_job_with_world_model_down_fails_naming_it_and_its_command(
+    make_stack: Callable[..., Stack], site: Site
+) -> None:
     down = _closed_port_url()
-    with ExitStack() as stack:
-        urls = model_services(Script(site), stack)
-        settings = Settings(
-            _env_file=None,
-            database_url=url,
-            policy={"url": urls["policy"], "auth_token": MODEL_TOKEN},
-            world_model={"url": down, "auth_token": MODEL_TOKEN},
-            reward={"url": urls["reward"], "auth_token": MODEL_TOKEN},
-            search={"service_wait_s": 0},
-        )
-        env = job_environment(settings, sessions, open_cache=memory_page_cache)
-        service = JobService(sessions, settings, enqueue=lambda *_: None)
-        request = JobCreate(
+    stack = make_stack(Script(site), services={"world_model": down}, service_wait_s=0)
+    stack.start_worker()
+    job = stack.submit(objective=OBJECTIVE, start_url=site.root_url, observation=site.root_page, iterations=3)
+    detail = stack.wait(job["id"], timeout=60)
+    assert detail["status"] == "failed"
+    assert detail["progress"]["iterations"] == 0 and detail["progress"]["nodes"] == 1
+    assert detail["error"].startswith(f"the world model service at {down} does not answer")
+    assert (
+        "`websynth serve world-model`" in detail["error"] and "WEBSYNTH_WORLD_MODEL__URL" in detail["error"]
+    )
+    assert "policy service" not in detail["error"] and "reward service" not in detail["error"]
+
+
+def test_a_world_model_that_comes_back_during_the_wait_is_waited_for(
+    make_stack: Callable[..., Stack], site: Site
+) -> None:
+    base = Settings(_env_file=None)
+    world_settings = base.world_model.model_copy(update={"auth_token": MODEL_TOKEN})
+    world_settings.llm.max_tokens = 100_000
+    role = WorldModel(ScriptedBackend(Script(site).world_model), world_settings)
+    # bound but not listening: connections are refused until the "restart" finishes
+    late = LocalServer(create_app("world_model", role, world_settings))
+    try:
+        stack = make_stack(Script(site), services={"world_model": late.url}, service_wait_s=60)
+        stack.start_worker()
+        job = stack.submit(
             objective=OBJECTIVE, start_url=site.root_url, observation=site.root_page, iterations=3
         )
-        job = service.submit(request)
-        result = asyncio.run(run_job(job.id, env))
 
-    detail = service.get(job.id)
-    assert (result.status, detail.status) == ("failed", "failed")
-    assert detail.progress.iterations == 0 and detail.progress.nodes == 1
-    assert detail.error.startswith(f"the world model service at {down} does not answer")
-    assert "`websynth serve world-model`" in detail.error and "WEBSYNTH_WORLD_MODEL__URL" in detail.error
-    assert "policy service" not in detail.error and "reward service" not in detail.error
+        def waits_for_the_world_model(j: dict) -> bool:
+            phase = j["progress"]["phase"]
+            assert j["status"] in ("queued", "running"), j  # it waits; it does not fail
+            return phase is not None and phase["name"] == "waiting" and "world model" in phase["detail"]
 
-
-def test_a_world_model_that_comes_back_during_the_wait_is_waited_for(tmp_path: Path, site: Site) -> None:
-    with ExitStack() as stack:
-        url, sessions, namespace = postgres_and_redis(stack)
-        urls = model_services(Script(site), stack)
-        base = Settings(_env_file=None)
-        world_settings = base.world_model.model_copy(update={"auth_token": MODEL_TOKEN})
-        world_settings.llm.max_tokens = 100_000
-        role = WorldModel(ScriptedBackend(Script(site).world_model), world_settings)
-        # bound but not listening: connections are refused until the "restart" finishes
-        late = LocalServer(create_app("world_model", role, world_settings))
-        stack.callback(late.stop)
-        seen_waiting = threading.Event()
-        stop_watching = threading.Event()
-        stack.callback(stop_watching.set)
-        settings = Settings(
-            _env_file=None,
-            database_url=url,
-            policy={"url": urls["policy"], "auth_token": MODEL_TOKEN},
-            world_model={"url": late.url, "auth_token": MODEL_TOKEN},
-            reward={"url": urls["reward"], "auth_token": MODEL_TOKEN},
-            redis_url=REDIS,
-            search={"service_wait_s": 60, "cache_namespace": namespace},
-        )
-        env = job_environment(settings, sessions)
-        service = JobService(sessions, settings, enqueue=lambda *_: None)
-        request = JobCreate(
-            objective=OBJECTIVE, start_url=site.root_url, observation=site.root_page, iterations=3
-        )
-        job = service.submit(request)
-
-        def restart_once_the_job_waits() -> None:
-            """The "restart" finishes once the job's row says it waits for the world model: past
-            the client's own retries, so the job's service wait is what is tested."""
-            while not stop_watching.wait(0.05):
-                phase = service.get(job.id).progress.phase
-                if phase is not None and phase.name == "waiting" and "world model" in phase.detail:
-                    seen_waiting.set()
-                    late.start()
-                    return
-
-        watcher = threading.Thread(target=restart_once_the_job_waits, daemon=True)
-        watcher.start()
-        result = asyncio.run(run_job(job.id, env))
-        watcher.join(timeout=5)
-        assert seen_waiting.is_set() and late.server.started  # the job ran only once the world model answered
-
-        detail = service.get(job.id)
-    assert (result.status, detail.status) == ("succeeded", "succeeded")
-    assert detail.progress.iterations == 3 and detail.progress.nodes > 1
-    assert detail.progress.cache_misses > 0  # the pages went through Redis
+        # past the client's own retries, the worker's job says it waits: then the "restart" finishes
+        stack.wait(job["id"], until=waits_for_the_world_model, timeout=60)
+        late.start()
+        detail = stack.wait(job["id"], timeout=60)
+    finally:
+        late.stop()
+    assert detail["status"] == "succeeded"
+    assert detail["progress"]["iterations"] == 3 and detail["progress"]["nodes"] > 1
+    assert detail["progress"]["cache_misses"] > 0  # the pages went through Redis
 
 
 @pytest.mark.parametrize(("role", "setting"), [("policy", "POLICY"), ("world_model", "WORLD_MODEL"),

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field
+from datetime import datetime
 from typing import Any
 
 from sqlalchemy import bindparam, case, delete, insert, select, text, update
@@ -366,6 +367,37 @@ class JobLifecycle:
                 _finish(job, JobStatus.FAILED, None)
                 job.error = reason
                 add_history(job, "not_queued", reason)
+
+
+def give_up(job: Job, error: str, now: datetime) -> None:
+    """The reconciler's last word on a job stranded too often: failed at the sweep's ``now``, with
+    why (the caller holds the row lock; a dead delivery's pending spend becomes lost spend)."""
+    _finish(job, JobStatus.FAILED, "error")
+    job.finished_at, job.error = now, error
+    add_history(job, "gave_up", error)
+
+
+def requeue(job: Job, message_id: str, reason: str, *, manual: bool, now: datetime) -> None:
+    """Queued again under a new broker message: the reconciler's sweep, or a user's retry
+    (``manual``, which starts the requeue and stall counts afresh). A running job's lease is
+    bumped, which fences a worker that is only partitioned, not dead."""
+    if job.status == JobStatus.RUNNING.value:
+        job.attempts += 1
+    if manual:
+        job.requeues = 0
+        job.stalled_deliveries = 0
+    else:
+        job.requeues += 1
+    job.status, job.stop_reason, job.finished_at, job.error = JobStatus.QUEUED.value, None, None, None
+    job.message_id, job.dispatched_at = message_id, now
+    add_history(job, "retried" if manual else "requeued", reason)
+
+
+def not_requeued(job: Job, reason: str, *, fail: bool) -> None:
+    """The broker refused a re-send: recorded; a user's retry (``fail``) fails the job again."""
+    add_history(job, "not_queued", reason)
+    if fail and job.status == JobStatus.QUEUED.value:
+        job.status, job.finished_at, job.error = JobStatus.FAILED.value, utcnow(), reason
 
 
 def add_history(job: Job, event: str, reason: str) -> None:

@@ -49,7 +49,7 @@ from common.db import transaction
 from common.db.base import utcnow
 from common.settings import Settings
 from services.search.jobs.errors import JobConflict, JobNotFound, QueueUnavailable
-from services.search.jobs.lifecycle import add_history
+from services.search.jobs.lifecycle import give_up, not_requeued, requeue
 from services.search.jobs.tables import Job, JobStatus
 
 log = logging.getLogger(__name__)
@@ -160,21 +160,10 @@ class Reconciler:
                 return
             if not manual and job.requeues >= self.search.max_requeues:
                 error = f"stranded {job.requeues + 1} times, gave up: {reason}"
-                job.status, job.stop_reason, job.finished_at = JobStatus.FAILED.value, "error", now
-                job.error = error
-                add_history(job, "gave_up", error)
+                give_up(job, error, now)
                 report.failed[job_id] = error
                 return
-            if job.status == JobStatus.RUNNING.value:
-                job.attempts += 1  # fences a worker that is only partitioned, not dead
-            if manual:
-                job.requeues = 0
-                job.stalled_deliveries = 0
-            else:
-                job.requeues += 1
-            job.status, job.stop_reason, job.finished_at, job.error = JobStatus.QUEUED.value, None, None, None
-            job.message_id, job.dispatched_at = message_id, now
-            add_history(job, "retried" if manual else "requeued", reason)
+            requeue(job, message_id, reason, manual=manual, now=now)
             report.requeued[job_id] = reason
         try:
             self.send(job_id, message_id)
@@ -190,9 +179,7 @@ class Reconciler:
             job = session.get(Job, job_id, with_for_update=True)
             if job is None or job.message_id != message_id:
                 return
-            add_history(job, "not_queued", reason)
-            if fail and job.status == JobStatus.QUEUED.value:
-                job.status, job.finished_at, job.error = JobStatus.FAILED.value, utcnow(), reason
+            not_requeued(job, reason, fail=fail)
 
     def _stranded(self, job: Job, now: datetime, *, manual: bool) -> str | None:
         """Why ``job`` needs a new message, or None; for a user's retry, ``JobConflict`` instead."""
