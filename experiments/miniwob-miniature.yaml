@@ -48,3 +48,10 @@ eval:
   max_steps: 3
   max_tokens: 96         # all of it the constraint's room for the action: no free reasoning
   conditions: [base, synthetic, real, mixed]
+# Not in the checked-in run (no endpoint here): an OpenAI-compatible teacher adds the TextUI stage
+# and stage 1 of every policy adapter; a judge replaces the trained reward model. Keys come from
+# the environment.
+# teacher: {backend: openai, base_url: "http://127.0.0.1:8000/v1", model: Qwen2.5-7B-Instruct,
+#           api_key: "${OPENAI_API_KEY}", max_tokens: 512, temperature: 0.0}
+# judge: {backend: openai, base_url: "http://127.0.0.1:8000/v1", model: Qwen2.5-7B-Instruct,
+#         api_key: "${OPENAI_API_KEY}", max_tokens: 256, temperature: 0.0}
