@@ -146,13 +146,16 @@ class Script:
     until ``release`` is set, with ``held`` set while it waits, so a test can act at a known point
     in the middle of an iteration. ``garbage_urls`` makes the world model answer a prose non-page
     for actions that lead to those URLs; ``failing_urls`` makes the reward model's backend fail
-    outright for steps that reach them.
+    outright for steps that reach them. ``vary_pages`` makes the world model imagine each page a
+    little differently at every call (a line naming the call), as a sampling model does: then only
+    the URL cache keeps one page per URL.
     """
 
     site: Site
     delay_s: dict[str, float] = field(default_factory=dict)
     garbage_urls: set[str] = field(default_factory=set)
     failing_urls: set[str] = field(default_factory=set)
+    vary_pages: bool = False
     hold_policy_call: int | None = None
     held: threading.Event = field(default_factory=threading.Event)
     release: threading.Event = field(default_factory=threading.Event)
@@ -193,6 +196,8 @@ class Script:
         if target in self.garbage_urls:
             return ["I am not sure what the page would look like after that."] * n
         page = self.site.pages.get(target, self.site.root_page)
+        if self.vary_pages:
+            page += f"\n\t[99999] StaticText 'imagined at call {self.calls['world_model']}'"
         return [f"URL: {target}\nIn summary, the next web page observation is ```\n{page}\n```"] * n
 
     def reward(self, messages: Messages, *, n: int, seed: int | None, temperature: float) -> list[str]:
