@@ -8,6 +8,7 @@ from __future__ import annotations
 import asyncio
 import threading
 import time
+from collections.abc import Callable
 from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
@@ -23,7 +24,7 @@ from services.reward.role import Reward
 from services.search.environment import job_environment, local_environment, memory_page_cache
 from services.search.jobs import JobService
 from services.search.runner import run_job
-from services.search.schemas import JobCreate
+from services.search.schemas import JobCreate, PhaseView
 from services.world_model.role import WorldModel
 from tests.search_service.harness import MODEL_TOKEN, FakeRestartingService, model_services
 from tests.search_service.scripted_site import OBJECTIVE, Script, Site
@@ -47,6 +48,45 @@ class SlowScriptedBackend(ScriptedBackend):
         generation = await super().generate(messages, **kwargs)
         generation.latency_s += self.delay_s  # what a slow backend reports as its time
         return generation
+
+
+def run_watched(
+    service: JobService,
+    job_id: str,
+    env: Any,
+    every: Callable[[PhaseView], None] = lambda _phase: None,
+) -> tuple[Any, list[dict[str, Any]]]:
+    """Run the job while polling its phase as a user polling ``GET /v1/jobs/{id}`` does: each
+    phase seen (a new one by its start time) with its latest ``for_s``, and the last one written
+    (the poller may stop before it). ``every`` sees each polled phase."""
+    seen: list[dict[str, Any]] = []
+    done = threading.Event()
+
+    def record(phase: PhaseView | None) -> None:
+        if phase is None:
+            return
+        if not seen or seen[-1]["since"] != phase.since:
+            seen.append(phase.model_dump())
+        else:
+            seen[-1]["for_s"] = phase.for_s
+
+    def watch() -> None:
+        while not done.is_set():
+            phase = service.get(job_id).progress.phase
+            record(phase)
+            if phase is not None:
+                every(phase)
+            time.sleep(0.02)
+
+    watcher = threading.Thread(target=watch)
+    watcher.start()
+    try:
+        result = asyncio.run(run_job(job_id, env))
+    finally:
+        done.set()
+        watcher.join()
+    record(service.get(job_id).progress.phase)
+    return result, seen
 
 
 def _database(tmp_path: Path) -> tuple[str, Any]:
@@ -73,29 +113,8 @@ def test_the_phase_advances_through_its_values_while_a_slow_model_works(tmp_path
         JobCreate(objective=OBJECTIVE, start_url=site.root_url, observation=site.root_page,
                   iterations=2, parallel=1, seed=3)
     )  # fmt: skip
-    seen: list[dict[str, Any]] = []
-    done = threading.Event()
-
-    def watch() -> None:  # what a user polling GET /v1/jobs/{id} sees
-        while not done.is_set():
-            phase = service.get(job.id).progress.phase
-            if phase is not None and (not seen or seen[-1]["since"] != phase.since):
-                seen.append(phase.model_dump())
-            elif phase is not None:
-                seen[-1]["for_s"] = phase.for_s
-            time.sleep(0.02)
-
-    watcher = threading.Thread(target=watch)
-    watcher.start()
-    try:
-        result = asyncio.run(run_job(job.id, env))
-    finally:
-        done.set()
-        watcher.join()
+    result, seen = run_watched(service, job.id, env)
     assert result.status == "succeeded"
-    final = service.get(job.id).progress.phase  # the watcher may stop before the last write
-    if final is not None and seen[-1]["since"] != final.since:
-        seen.append(final.model_dump())
     names = [p["name"] for p in seen]
     # every slow phase of both iterations, in order; the health checks and a commit take
     # milliseconds here, so the display (the latest phase wins) may skip them; the job ends committing
@@ -114,7 +133,6 @@ def test_the_phase_advances_through_its_values_while_a_slow_model_works(tmp_path
     assert predicting["last_call"]["latency_s"] >= delay
     final = service.get(job.id).progress.phase
     assert final is not None and final.name == "committing" and final.last_call.role == "reward"
-
 
 
 def test_an_outage_shows_backing_off_with_the_rerun_and_its_time(tmp_path: Path, site: Site) -> None:
@@ -142,23 +160,7 @@ def test_an_outage_shows_backing_off_with_the_rerun_and_its_time(tmp_path: Path,
             JobCreate(objective=OBJECTIVE, start_url=site.root_url, observation=site.root_page,
                       iterations=1, parallel=1)
         )  # fmt: skip
-        seen: list[dict[str, Any]] = []
-        done = threading.Event()
-
-        def watch() -> None:
-            while not done.is_set():
-                phase = service.get(job.id).progress.phase
-                if phase is not None and (not seen or seen[-1]["since"] != phase.since):
-                    seen.append(phase.model_dump())
-                time.sleep(0.02)
-
-        watcher = threading.Thread(target=watch)
-        watcher.start()
-        try:
-            result = asyncio.run(run_job(job.id, env))
-        finally:
-            done.set()
-            watcher.join()
+        result, seen = run_watched(service, job.id, env)
     assert result.status == "succeeded"
     backing = [p for p in seen if p["name"] == "backing_off"]
     assert len(backing) == 1, [p["name"] for p in seen]
@@ -240,28 +242,18 @@ def test_a_job_waiting_for_a_service_says_which_until_it_answers(tmp_path: Path,
             JobCreate(objective=OBJECTIVE, start_url=site.root_url, observation=site.root_page, iterations=1)
         )
         details: list[tuple[str, str]] = []
-        done = threading.Event()
 
-        def watch() -> None:
-            while not done.is_set():
-                phase = service.get(job.id).progress.phase
-                if phase is not None and (not details or details[-1] != (phase.name, phase.detail)):
-                    details.append((phase.name, phase.detail))
-                    if phase.name == "waiting" and "world model" in phase.detail and not late.server.started:
-                        late.start()  # the "restart" ends once the job was seen waiting for it
-                time.sleep(0.05)
+        def every(phase: PhaseView) -> None:  # the waiting phase keeps its start as its detail changes
+            if not details or details[-1] != (phase.name, phase.detail):
+                details.append((phase.name, phase.detail))
+                if phase.name == "waiting" and "world model" in phase.detail and not late.server.started:
+                    late.start()  # the "restart" ends once the job was seen waiting for it
 
-        watcher = threading.Thread(target=watch)
-        watcher.start()
-        try:
-            result = asyncio.run(run_job(job.id, env))
-        finally:
-            done.set()
-            watcher.join()
-        final = service.get(job.id).progress.phase  # the watcher may stop before the last write
+        result, seen = run_watched(service, job.id, env, every)
+        final = seen[-1]
     assert result.status == "succeeded"
     waiting = [detail for name, detail in details if name == "waiting"]
     named = [d for d in waiting if f"the world model service at {late.url} does not answer" in d]
     assert named and "up to " in named[0], details
     assert "policy service" not in named[0] and "reward service" not in named[0]
-    assert final is not None and final.name == "committing"  # then it searched
+    assert final["name"] == "committing"  # then it searched
