@@ -43,7 +43,7 @@ from dataclasses import dataclass, field
 from datetime import datetime, timedelta
 
 from sqlalchemy import or_, select
-from sqlalchemy.orm import Session, sessionmaker
+from sqlalchemy.orm import InstrumentedAttribute, Session, sessionmaker
 
 from common.db import transaction
 from common.db.base import utcnow
@@ -105,28 +105,19 @@ class Reconciler:
         return report
 
     def _expired_leases(self, now: datetime) -> list[str]:
-        cutoff = now - timedelta(seconds=self.search.lease_timeout_s)
-        with self.sessions() as session:
-            return list(
-                session.scalars(
-                    select(Job.id).where(
-                        Job.status == JobStatus.RUNNING.value,
-                        or_(Job.heartbeat_at.is_(None), Job.heartbeat_at < cutoff),
-                    )
-                )
-            )
+        return self._older(JobStatus.RUNNING, Job.heartbeat_at, self.search.lease_timeout_s, now)
 
     def _stale_queued(self, now: datetime) -> list[str]:
-        cutoff = now - timedelta(seconds=self.search.queued_grace_s)
+        return self._older(JobStatus.QUEUED, Job.dispatched_at, self.search.queued_grace_s, now)
+
+    def _older(
+        self, status: JobStatus, since: InstrumentedAttribute[datetime | None], seconds: float, now: datetime
+    ) -> list[str]:
+        """Jobs in ``status`` whose ``since`` column is unset or more than ``seconds`` old."""
+        cutoff = now - timedelta(seconds=seconds)
         with self.sessions() as session:
-            return list(
-                session.scalars(
-                    select(Job.id).where(
-                        Job.status == JobStatus.QUEUED.value,
-                        or_(Job.dispatched_at.is_(None), Job.dispatched_at < cutoff),
-                    )
-                )
-            )
+            query = select(Job.id).where(Job.status == status.value, or_(since.is_(None), since < cutoff))
+            return list(session.scalars(query))
 
     # --- a user's retry ----------------------------------------------------------------------------
 
