@@ -5,6 +5,7 @@
 import functools
 import tempfile
 from collections.abc import Iterator
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import IO, Annotated, Any, Literal
 
@@ -91,13 +92,39 @@ def _counter(max_tokens: int | None, tokenizer: str | None) -> TokenCounter | No
     return _token_counter(tokenizer) if tokenizer is not None else None
 
 
-def _export(
-    service: ServiceDep, filters: dict[str, Any], max_tokens: int | None, tokenizer: str | None
-) -> tuple[Iterator[str], ExportStats]:
+@dataclass
+class JobExport:
+    """The query of one job's export (and of its card)."""
+
+    kind: TrajectoryKindName | None = None
+    min_value: float | None = None
+    unfinished: Unfinished = False
+    max_tokens: MaxTokens = None
+    tokenizer: Tokenizer = None
+
+    def filters(self) -> dict[str, Any]:
+        """What selects the records (``export_lines``'s filters), not how they are fitted."""
+        out = asdict(self)
+        del out["max_tokens"], out["tokenizer"]
+        return out
+
+
+@dataclass
+class AllExport(JobExport):
+    """The query of the export over all matching jobs: also by their status and task."""
+
+    status: JobStatusName | None = None
+    task_id: StoredText | None = None
+
+
+def _export(service: ServiceDep, query: JobExport, **scope: Any) -> tuple[Iterator[str], ExportStats]:
     """The export's lines (written as they are read) and the stats they fill in."""
-    count = _counter(max_tokens, tokenizer)
+    count = _counter(query.max_tokens, query.tokenizer)
     stats = ExportStats()
-    return service.export_lines(**filters, max_tokens=max_tokens, count=count, stats=stats), stats
+    lines = service.export_lines(
+        **scope, **query.filters(), max_tokens=query.max_tokens, count=count, stats=stats
+    )
+    return lines, stats
 
 
 def _export_response(lines: Iterator[str], stats: ExportStats) -> StreamingResponse:
@@ -139,52 +166,23 @@ def _export_response(lines: Iterator[str], stats: ExportStats) -> StreamingRespo
     summary="One job's trajectories as SFT JSON Lines",
 )
 def export_job(
-    job_id: JobId,
-    service: ServiceDep,
-    kind: TrajectoryKindName | None = None,
-    min_value: float | None = None,
-    unfinished: Unfinished = False,
-    max_tokens: MaxTokens = None,
-    tokenizer: Tokenizer = None,
+    job_id: JobId, service: ServiceDep, query: Annotated[JobExport, Depends()]
 ) -> StreamingResponse:
-    filters = {"job_id": job_id, "kind": kind, "min_value": min_value, "unfinished": unfinished}
-    return _export_response(*_export(service, filters, max_tokens, tokenizer))
+    return _export_response(*_export(service, query, job_id=job_id))
 
 
 @router.get(
     "/export.jsonl", response_class=StreamingResponse, summary="SFT JSON Lines over all matching jobs"
 )
-def export_all(
-    service: ServiceDep,
-    kind: TrajectoryKindName | None = None,
-    status: JobStatusName | None = None,
-    task_id: StoredText | None = None,
-    min_value: float | None = None,
-    unfinished: Unfinished = False,
-    max_tokens: MaxTokens = None,
-    tokenizer: Tokenizer = None,
-) -> StreamingResponse:
-    filters = {
-        "kind": kind,
-        "status": status,
-        "task_id": task_id,
-        "min_value": min_value,
-        "unfinished": unfinished,
-    }
-    return _export_response(*_export(service, filters, max_tokens, tokenizer))
+def export_all(service: ServiceDep, query: Annotated[AllExport, Depends()]) -> StreamingResponse:
+    return _export_response(*_export(service, query))
 
 
-def _card(
-    service: ServiceDep,
-    lines: Iterator[str],
-    stats: ExportStats,
-    file_name: str,
-    tokenizer: str | None,
-    max_tokens: int | None,
-) -> ExportCard:
+def _card(service: ServiceDep, query: JobExport, file_name: str, **scope: Any) -> ExportCard:
     """Runs the export to its end (the card counts what it holds), then renders its card."""
     from training.card import export_report, render_card
 
+    lines, stats = _export(service, query, **scope)
     for _ in lines:
         pass
     settings = {j: service.get(j).settings for j in stats.jobs}
@@ -192,8 +190,8 @@ def _card(
         Path(file_name),
         stats,
         job_settings=settings,
-        tokenizer=tokenizer,
-        max_tokens=max_tokens,
+        tokenizer=query.tokenizer,
+        max_tokens=query.max_tokens,
         built_by=REST_BUILT_BY,
     )
     readme, info = render_card(report)
@@ -207,34 +205,14 @@ def _card(
 def export_job_card(
     job_id: JobId,
     service: ServiceDep,
-    kind: TrajectoryKindName | None = None,
-    min_value: float | None = None,
-    unfinished: Unfinished = False,
-    max_tokens: MaxTokens = None,
-    tokenizer: Tokenizer = None,
+    query: Annotated[JobExport, Depends()],
     file_name: FileName = "export.jsonl",
 ) -> ExportCard:
-    filters = {"job_id": job_id, "kind": kind, "min_value": min_value, "unfinished": unfinished}
-    return _card(service, *_export(service, filters, max_tokens, tokenizer), file_name, tokenizer, max_tokens)
+    return _card(service, query, file_name, job_id=job_id)
 
 
 @router.get("/export/card", summary="The dataset card of the export over all matching jobs (same filters)")
 def export_all_card(
-    service: ServiceDep,
-    kind: TrajectoryKindName | None = None,
-    status: JobStatusName | None = None,
-    task_id: StoredText | None = None,
-    min_value: float | None = None,
-    unfinished: Unfinished = False,
-    max_tokens: MaxTokens = None,
-    tokenizer: Tokenizer = None,
-    file_name: FileName = "export.jsonl",
+    service: ServiceDep, query: Annotated[AllExport, Depends()], file_name: FileName = "export.jsonl"
 ) -> ExportCard:
-    filters = {
-        "kind": kind,
-        "status": status,
-        "task_id": task_id,
-        "min_value": min_value,
-        "unfinished": unfinished,
-    }
-    return _card(service, *_export(service, filters, max_tokens, tokenizer), file_name, tokenizer, max_tokens)
+    return _card(service, query, file_name)
