@@ -14,13 +14,17 @@ from pathlib import Path
 
 import pytest
 import torch
+import yaml
 from sqlalchemy import func, select
 
 from common.db import CollectionRun, EvalRun, Transition, make_engine, session_factory
+from common.llm import ScriptedBackend
 from pipeline.config import PipelineConfig, PipelineConfigError, load_pipeline_config
 from pipeline.run import run_pipeline, stage_names
+from services.openai_compat import create_app
 from services.search.jobs.tables import Job
 from tests.helpers.models import tiny_qwen2_checkpoint
+from tests.helpers.servers import running_server
 from tests.search_service.databases import create_database, drop_database
 from training.textui import KINDS
 
@@ -179,56 +183,79 @@ def test_agreement_episodes_take_each_task_in_turn() -> None:
     assert len(balanced(episodes[:2], 5)) == 2
 
 
-def test_a_teacher_adds_stage_1_and_a_judge_replaces_the_reward_model(tmp_path: Path, pg_url: str) -> None:
-    """Scripted backends stand in for the two OpenAI-compatible endpoints (FakeTeacher, FakeJudge):
-    the teacher's TextUI rows become stage 1 of the policy adapter, the judge scores agreement and
+TEACHER_REPLY = (
+    "Let's think step-by-step. The page holds one button. The functionality of this element is to "
+    "end the task. In summary, the web page now displays the next task."
+)
+JUDGE_REPLY = "Reason: the button was clicked.\nScore: 5"
+
+
+def fake_teacher(messages, *, n, seed, temperature):  # type: ignore[no-untyped-def]
+    return [TEACHER_REPLY] * n
+
+
+def fake_judge(messages, *, n, seed, temperature):  # type: ignore[no-untyped-def]
+    return [JUDGE_REPLY] * n
+
+
+def test_a_teacher_adds_stage_1_and_a_judge_replaces_the_reward_model(
+    tmp_path: Path, pg_url: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The teacher and the judge are OpenAI-compatible endpoints reached by the openai backend over
+    HTTP: the project's own server (``websynth serve openai``'s app) with scripted replies behind
+    it (FakeTeacher, FakeJudge), their keys read from the environment as a config file names them.
+    The teacher's TextUI rows become stage 1 of the policy adapter, the judge scores agreement and
     the search, and no reward adapter is trained."""
     torch.set_num_threads(1)
-    teacher = tmp_path / "fake-teacher.json"
-    teacher.write_text(
-        json.dumps(
-            {
-                "replies": [
-                    "Let's think step-by-step. The page holds one button. The functionality of this "
-                    "element is to end the task. In summary, the web page now displays the next task."
-                ]
-            }
-        ),
-        encoding="utf-8",
-    )
-    judge = tmp_path / "fake-judge.json"
-    judge.write_text(json.dumps({"replies": ["Reason: the button was clicked.\nScore: 5"]}), encoding="utf-8")
-    base = mechanics_config(tmp_path, pg_url).model_dump(mode="json")
-    config = PipelineConfig.model_validate(
-        {
+    monkeypatch.setenv("WEBSYNTH_TEST_TEACHER_KEY", "teacher-key")
+    monkeypatch.setenv("WEBSYNTH_TEST_JUDGE_KEY", "judge-key")
+    teacher = ScriptedBackend(fake_teacher, model="fake-teacher")
+    teacher_app = create_app(teacher, "fake-teacher", api_key="teacher-key")
+    judge_app = create_app(ScriptedBackend(fake_judge, model="fake-judge"), "fake-judge", api_key="judge-key")
+    with running_server(teacher_app) as teacher_url, running_server(judge_app) as judge_url:
+        base = mechanics_config(tmp_path, pg_url).model_dump(mode="json")
+        raw = {
             **base,
             "name": "with-teacher-and-judge",
             "report_path": None,
             "fidelity": {"transitions": 0},
             "eval": {**base["eval"], "conditions": ["base", "real"]},
             "train": {**base["train"], "textui_steps": 2},
-            "teacher": {"backend": "scripted", "model": "fake-teacher", "script": str(teacher)},
-            "judge": {"backend": "scripted", "model": "fake-judge", "script": str(judge)},
+            "teacher": {
+                "backend": "openai",
+                "base_url": f"{teacher_url}/v1",
+                "model": "fake-teacher",
+                "api_key": "${WEBSYNTH_TEST_TEACHER_KEY}",
+            },
+            "judge": {
+                "backend": "openai",
+                "base_url": f"{judge_url}/v1",
+                "model": "fake-judge",
+                "api_key": "${WEBSYNTH_TEST_JUDGE_KEY}",
+            },
         }
-    )
-    assert stage_names(config)[:3] == ["collect", "textui", "world-model"]
-    result = run_pipeline(config)
-    stages, report = result.stages, result.report.read_text(encoding="utf-8")
+        path = tmp_path / "loop.yaml"
+        path.write_text(yaml.safe_dump(raw), encoding="utf-8")
+        config = load_pipeline_config(path)
+        assert config.teacher is not None and config.teacher.api_key == "teacher-key"
+        assert stage_names(config)[:3] == ["collect", "textui", "world-model"]
+        result = run_pipeline(config)
+        stages, report = result.stages, result.report.read_text(encoding="utf-8")
 
-    textui = stages["textui"]
-    assert textui["teacher"] == "scripted/fake-teacher" and textui["rows"] > 0
-    assert [Path(f).stem for f in textui["files"]] == list(KINDS)  # the paper's order
-    assert (Path(textui["dir"]) / "README.md").is_file()  # the dataset card
-    assert textui["dir"] in report and "scripted/fake-teacher" in report
+        textui = stages["textui"]
+        assert textui["teacher"] == "openai/fake-teacher" and textui["rows"] > 0
+        assert [Path(f).stem for f in textui["files"]] == list(KINDS)  # the paper's order
+        assert (Path(textui["dir"]) / "README.md").is_file()  # the dataset card
+        assert textui["dir"] in report and "openai/fake-teacher" in report
 
-    assert stages["reward"]["adapter"] is None and stages["reward"]["judge"] == "scripted/fake-judge"
-    assert not (result.run_dir / "adapters" / "reward").exists()
-    agreement = stages["agreement"]
-    assert agreement["episodes"] == 2 and agreement["failed"] == 0
-    assert [r["score"] for r in agreement["rows"]] == [5, 5]  # the judge's verdicts, not a model's
-    assert "the LLM judge `scripted/fake-judge`" in report
+        assert stages["reward"]["adapter"] is None and stages["reward"]["judge"] == "openai/fake-judge"
+        assert not (result.run_dir / "adapters" / "reward").exists()
+        agreement = stages["agreement"]
+        assert agreement["episodes"] == 2 and agreement["failed"] == 0
+        assert [r["score"] for r in agreement["rows"]] == [5, 5]  # the judge's verdicts, not a model's
+        assert "the LLM judge `openai/fake-judge`" in report
 
-    trained = stages["train-real"]
-    assert trained["stage1"]["name"] == "textui" and trained["stage1"]["steps"] == 2
-    assert (Path(trained["adapter"]) / "adapter_config.json").is_file()
-    assert "after stage 1 textui" in report
+        trained = stages["train-real"]
+        assert trained["stage1"]["name"] == "textui" and trained["stage1"]["steps"] == 2
+        assert (Path(trained["adapter"]) / "adapter_config.json").is_file()
+        assert "after stage 1 textui" in report
